@@ -1,0 +1,3 @@
+from parceldata.cli import main
+
+raise SystemExit(main())

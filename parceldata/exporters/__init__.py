@@ -1,0 +1,1 @@
+"""Exporters: one module per format, each with ``export(root, out, **options) -> dict``."""

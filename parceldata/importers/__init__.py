@@ -1,0 +1,1 @@
+"""Importers of other tools' annotations: one module per format."""

@@ -1,0 +1,189 @@
+"""Label derivation shared by the generator (from simulation ground truth) and the importers (from
+annotated masks and real depth): occlusion degree, the regions map, the pickable rule, keypoint
+order, the picking rectangle and the grasp.
+
+The rules are written in datasets/README.md ("Label rules"); the constants here are their defaults.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from parceldata import camera, geometry
+from parceldata.schema import REGION_BACKGROUND, REGION_PICKABLE, REGION_UNPICKABLE, Grasp, Keypoint
+
+
+@dataclass(frozen=True)
+class PickRule:
+    """When a parcel counts as ``pickable`` (datasets/README.md, "The pickable rule")."""
+
+    cup_diameter_m: float = 0.03  # suction cup diameter
+    min_occlusion_degree: float = 0.5  # at least this share of the sorting face must be visible
+    max_face_tilt_deg: float = 60.0  # the face normal within this angle of world up (or of -z_cam)
+    picking_rect_scale: float = 0.5  # picking rectangle = central rectangle at this share of the face
+
+
+def occlusion_degree(face_visible: np.ndarray, face_complete: np.ndarray) -> float:
+    """Seed 001, section 2.3: visible face pixels / complete face pixels (1 = fully visible).
+
+    Visible pixels outside the complete face are not counted.
+    """
+    complete = int(face_complete.sum())
+    if complete == 0:
+        return 0.0
+    return float(np.logical_and(face_visible, face_complete).sum()) / complete
+
+
+def regions_map(instances: np.ndarray, faces_visible: dict[int, np.ndarray]) -> np.ndarray:
+    """(H, W) uint8: 0 background, 1 pickable (a visible sorting face), 2 other visible parcel surface.
+
+    ``faces_visible`` maps instance id -> visible sorting-face mask; every parcel's face counts as
+    region 1 whether or not the parcel passes the pickable rule (seed 001, Fig. 4: the face is the
+    pickable *region*; the per-parcel ``pickable`` flag is a separate decision).
+    """
+    out = np.where(instances > 0, REGION_UNPICKABLE, REGION_BACKGROUND).astype(np.uint8)
+    for iid, face in faces_visible.items():
+        out[face & (instances == iid)] = REGION_PICKABLE
+    return out
+
+
+def cup_radius_px(K: np.ndarray, depth_m: float, cup_diameter_m: float) -> float:
+    """Radius in pixels of a cup of ``cup_diameter_m`` seen fronto-parallel at ``depth_m``."""
+    f = 0.5 * (float(K[0][0]) + float(K[1][1]))
+    return 0.5 * cup_diameter_m * f / max(depth_m, 1e-6)
+
+
+def clearance_px(mask: np.ndarray) -> np.ndarray:
+    """Distance in pixels from each mask pixel to the nearest pixel outside it (0 outside)."""
+    padded = np.pad(mask.astype(np.uint8), 1)  # the image border counts as outside
+    return cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
+
+
+def order_corners(corners: np.ndarray) -> np.ndarray:
+    """Order 4 rectangle corners (4, 2) as P1..P4 (DESIGN "Sorting face", seed 000 eqs. 9-10).
+
+    P1->P2 runs along a long edge and P4->P3 is parallel to it; P1-P2-P3-P4 goes round the
+    rectangle. Fixed choice: the long-edge direction d is taken with d_u > 0 (or d_v > 0 if it is
+    vertical); P1-P2 is the long edge whose points have the smaller projection on (-d_v, d_u)
+    (for a horizontal edge: the upper one).
+    """
+    c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
+    centre = c.mean(axis=0)
+    ang = np.arctan2(c[:, 1] - centre[1], c[:, 0] - centre[0])
+    c = c[np.argsort(ang)]  # round the polygon
+    e01, e12 = np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1])
+    if e12 > e01 + 1e-9:
+        c = np.roll(c, -1, axis=0)  # make c0->c1 a long edge
+    d = c[1] - c[0]
+    d = d / max(np.linalg.norm(d), 1e-12)
+    if d[0] < -1e-9 or (abs(d[0]) <= 1e-9 and d[1] < 0):
+        d = -d
+    n = np.array([-d[1], d[0]])
+    edges = [(c[0], c[1]), (c[3], c[2])]  # the two long edges, as point pairs
+    first = min(edges, key=lambda e: float((e[0] + e[1]) @ n))
+    other = edges[1] if first is edges[0] else edges[0]
+    p1, p2 = (first if float((first[1] - first[0]) @ d) > 0 else first[::-1])
+    # P4 is the corner of the other long edge adjacent to P1.
+    q = other if np.linalg.norm(other[0] - p1) < np.linalg.norm(other[1] - p1) else other[::-1]
+    p4, p3 = q
+    return np.stack([p1, p2, p3, p4])
+
+
+def picking_rectangle_3d(face_corners: np.ndarray, scale: float) -> np.ndarray:
+    """The central picking rectangle of a planar face: its corners shrunk towards the centre.
+
+    (4, 3) in -> (4, 3) out, corner order kept.
+    """
+    c = np.asarray(face_corners, dtype=np.float64)
+    centre = c.mean(axis=0)
+    return centre + scale * (c - centre)
+
+
+def diagonal_intersection(p: np.ndarray) -> np.ndarray:
+    """Where the diagonals P1-P3 and P2-P4 of (4, 2) keypoints cross: the sorting position."""
+    p = np.asarray(p, dtype=np.float64)
+    a, b, c, d = p
+    r, s = c - a, d - b
+    denom = r[0] * s[1] - r[1] * s[0]
+    if abs(denom) < 1e-12:
+        return p.mean(axis=0)
+    t = ((b - a)[0] * s[1] - (b - a)[1] * s[0]) / denom
+    return a + t * r
+
+
+def keypoints_from_px(points_uv: np.ndarray, visible_mask: np.ndarray) -> tuple[Keypoint, ...]:
+    """(4, 2) ordered pixel points -> Keypoints; visibility 2 if the pixel is in the parcel's visible
+    mask, 1 if labelled but occluded or outside the image (COCO convention)."""
+    h, w = visible_mask.shape
+    out = []
+    for u, v in np.asarray(points_uv, dtype=np.float64):
+        r, c = int(round(v)), int(round(u))
+        vis = 2 if (0 <= r < h and 0 <= c < w and visible_mask[r, c]) else 1
+        out.append(Keypoint(u=float(u), v=float(v), visibility=vis))
+    return tuple(out)
+
+
+def choose_grasp_pixel(face_visible: np.ndarray, preferred_uv: np.ndarray | None, radius_px: float
+                       ) -> tuple[tuple[float, float], float]:
+    """Where the cup goes: the sorting position ``preferred_uv`` when the cup fits there inside the
+    visible face, otherwise the visible-face pixel farthest from the face border.
+
+    Returns ((u, v), clearance in pixels at that point).
+    """
+    clear = clearance_px(face_visible)
+    if preferred_uv is not None:
+        c, r = int(round(preferred_uv[0])), int(round(preferred_uv[1]))
+        if 0 <= r < clear.shape[0] and 0 <= c < clear.shape[1] and clear[r, c] >= radius_px:
+            return (float(c), float(r)), float(clear[r, c])
+    idx = int(np.argmax(clear))
+    r, c = divmod(idx, clear.shape[1])
+    return (float(c), float(r)), float(clear[r, c])
+
+
+def grasp_from_face(point_px: tuple[float, float], depth_m: np.ndarray | None, K: np.ndarray,
+                    normal_cam: np.ndarray | None, long_axis_cam: np.ndarray | None) -> Grasp:
+    """Build the grasp record. 3-D fields are None where depth or the normal is missing.
+
+    ``point_cam`` back-projects the grasp pixel from ``depth_m`` (metres, 0 = no reading).
+    """
+    u, v = point_px
+    point_cam = None
+    if depth_m is not None:
+        z = float(depth_m[int(round(v)), int(round(u))])
+        if z > 0 and np.isfinite(z):
+            point_cam = tuple(float(x) for x in camera.backproject(np.array([[u, v]]), np.array([z]), K)[0])
+    euler = None
+    normal = None
+    if normal_cam is not None:
+        n = np.asarray(normal_cam, dtype=np.float64)
+        n = n / np.linalg.norm(n)
+        normal = tuple(float(x) for x in n)
+        euler = geometry.euler_deg(geometry.grasp_rotation(n, long_axis_cam))
+    return Grasp(point_px=(float(u), float(v)), point_cam=point_cam, normal_cam=normal, euler_deg=euler)
+
+
+def face_tilt_deg(normal_cam: np.ndarray, T_world_cam: np.ndarray | None) -> float:
+    """Angle between the outward face normal and world up (or the camera's -z without extrinsics)."""
+    n = np.asarray(normal_cam, dtype=np.float64)
+    if T_world_cam is not None:
+        return geometry.angle_between_deg(camera.rotate(T_world_cam, n)[0], np.array([0.0, 0.0, 1.0]))
+    return geometry.angle_between_deg(n, np.array([0.0, 0.0, -1.0]))
+
+
+def is_pickable(rule: PickRule, occ_degree: float | None, clearance: float, radius_px: float,
+                tilt_deg: float | None) -> bool:
+    """The documented pickable rule: enough of the face visible, the cup fits, the face not too steep.
+
+    Without an occlusion degree or a tilt (no complete face, no depth) that part of the rule is
+    skipped, so imports without depth decide on visibility of the cup seat alone.
+    """
+    if occ_degree is not None and occ_degree < rule.min_occlusion_degree:
+        return False
+    if clearance < radius_px:
+        return False
+    if tilt_deg is not None and tilt_deg > rule.max_face_tilt_deg:
+        return False
+    return True
