@@ -1,0 +1,382 @@
+"""The generator's configuration: nested frozen dataclasses, loaded from a preset YAML, a file and
+overrides, with every key checked.
+
+``load_config(preset, file, overrides)`` starts from ``presets/default.yaml``, applies the named
+preset (a partial YAML that overrides the default), then ``file``, then ``overrides`` (a nested
+dict, or dotted keys such as ``{"image.width": 160}``). An unknown key, a value of the wrong type
+or one out of range raises :class:`parceldata.errors.ConfigError` naming the key and the file.
+``config_to_dict`` gives the fully resolved config in JSON types; the runner stores it in the
+manifest and hashes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Union, get_args, get_origin
+
+import yaml
+
+from parceldata.errors import ConfigError
+from parceldata.schema import CATEGORIES
+
+PRESET_DIR = Path(__file__).with_name("presets")
+PRESETS: tuple[str, ...] = ("default", "dim", "bright", "occlusion50", "tilt45", "tiny")
+LAYOUTS: tuple[str, ...] = ("bin", "pile", "pallet")
+CAMERA_MODELS: tuple[str, ...] = ("kinect_v1", "kinect_v2", "realsense_d435")
+LIGHT_LEVELS: tuple[str, ...] = ("dim", "normal", "bright")
+
+Range = tuple[float, float]
+IntRange = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    width: int = 640
+    height: int = 480
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Intrinsics preset and the random pose (synth/spec.py, ``sample_camera``)."""
+
+    model: str = "kinect_v2"  # kinect_v1 | kinect_v2 | realsense_d435: horizontal field of view
+    tilt_deg: Range = (0.0, 25.0)  # angle between the optical axis and world -z
+    yaw_deg: Range = (0.0, 360.0)  # azimuth of the image's up direction in the world
+    frame_fill: Range = (0.75, 0.95)  # share of the image's short side the workspace diagonal spans
+    look_at_jitter_m: float = 0.03  # random offset of the look-at point from the workspace centre
+    near_m: float = 0.05
+    far_m: float = 6.0
+
+
+@dataclass(frozen=True)
+class LightingConfig:
+    """A directional light; ``lumens`` is a bulb analogue scaled against ``reference_lumens``."""
+
+    level: str = "normal"  # dim | normal | bright (recorded in the scene's conditions)
+    lumens: Range = (800.0, 1200.0)  # seed 003: 450 lm (dim) and 1600 lm (bright)
+    reference_lumens: float = 1000.0  # lumens at which the coefficients below apply unscaled
+    ambient: float = 0.45
+    diffuse: float = 0.55
+    specular: float = 0.12
+    elevation_deg: Range = (35.0, 85.0)  # light direction above the horizon
+    color_jitter: float = 0.08  # per-channel deviation of the light colour from white
+    shadows: bool = True
+
+
+@dataclass(frozen=True)
+class ParcelsConfig:
+    count: IntRange = (6, 14)  # parcels per scene (the papers' scenes hold at least 6)
+    categories: dict[str, float] = field(default_factory=lambda: {
+        "box": 0.55, "pouch": 0.2, "envelope": 0.12, "bubble_mailer": 0.13})
+    size_jitter: float = 0.1  # relative jitter of the catalogue sizes (synth/assets.py)
+    texture_px: int = 128  # side of each tile of a parcel's texture atlas
+
+
+@dataclass(frozen=True)
+class LayoutConfig:
+    shares: dict[str, float] = field(default_factory=lambda: {"bin": 0.4, "pile": 0.35, "pallet": 0.25})
+    drop_height_m: Range = (0.05, 0.12)  # gap between successive dropped parcels
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    timestep_s: float = 1.0 / 240.0
+    solver_iterations: int = 50
+    max_settle_steps: int = 1500  # step cap of drop-and-settle
+    check_every: int = 20  # steps between rest checks
+    rest_linear_mps: float = 0.01  # every body below this speed ...
+    rest_angular_rps: float = 0.15  # ... and this angular speed counts as at rest
+    rest_checks: int = 2  # consecutive at-rest checks needed
+    explode_speed_mps: float = 4.0  # any body faster than this after the drop: exploded
+    penetration_tol_m: float = 0.006  # deeper contacts than this: interpenetrating
+    workspace_margin_m: float = 0.05  # a parcel centre this far outside the support: out of workspace
+    max_attempts: int = 12  # deterministic resamples before giving up
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Depth sensor model (synth/sensor.py) and RGB noise."""
+
+    enabled: bool = True
+    # Axial noise, Nguyen, Izadi & Lovell 2012 (structured light):
+    # sigma_z = a + b (z - z0)^2 + c / sqrt(z) * theta^2 / (pi/2 - theta)^2, metres.
+    axial_a_m: float = 0.0012
+    axial_b_m: float = 0.0019
+    axial_z0_m: float = 0.4
+    axial_c_m: float = 0.0001
+    edge_threshold_m: float = 0.02  # a depth jump larger than this between neighbours is an edge
+    flying_pixel_prob: float = 0.35  # edge pixel takes a mix of fore- and background depth
+    edge_dropout_prob: float = 0.25  # edge pixel gives no reading
+    dark_threshold: float = 0.12  # luminance in [0, 1] below which a surface is dark
+    dark_dropout_prob: float = 0.7
+    grazing_deg: float = 78.0  # incidence angles beyond this give no reading
+    quantization: str = "disparity"  # disparity (structured light) | mm
+    focal_baseline_px_m: float = 43.5  # f * b of the disparity model (Kinect v1: 580 px * 0.075 m)
+    disparity_step_px: float = 0.125  # 1/8 pixel sub-pixel disparity (Khoshelham & Elberink 2012)
+    min_range_m: float = 0.4
+    max_range_m: float = 4.5
+    rgb_noise_std: float = 2.0  # 8-bit levels at the reference lumens; grows as 1/sqrt(lumens)
+
+
+@dataclass(frozen=True)
+class LabelsConfig:
+    """The pickable rule (parceldata.labels.PickRule)."""
+
+    cup_diameter_m: float = 0.03
+    min_occlusion_degree: float = 0.5
+    max_face_tilt_deg: float = 60.0
+    picking_rect_scale: float = 0.5
+
+
+@dataclass(frozen=True)
+class PickConfig:
+    """Physics-checked pick labels (synth/pick.py)."""
+
+    enabled: bool = True
+    lift_height_m: float = 0.08
+    lift_steps: int = 48
+    hold_steps: int = 24
+    resettle_steps: int = 24
+    max_force_n: float = 300.0  # the suction constraint's force limit
+    max_translation_mm: float = 10.0  # palletizing_stability_benchmark: stable within 10 mm ...
+    max_rotation_deg: float = 10.0  # ... and 10 degrees
+    pick_order: bool = True
+    max_order_trials: int = 40  # lift trials spent on pick_order at most
+
+
+@dataclass(frozen=True)
+class OcclusionConfig:
+    """Planted occluders for the occlusion suite (seed 003: targets about 50 % occluded)."""
+
+    target_degree: float | None = None  # visible share of each target's face; None: no occluders
+    targets: int = 2
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    suite: str = "default"
+    renderer: str = "tiny"  # tiny (ER_TINY_RENDERER, CPU) | egl (hardware OpenGL through EGL)
+    image: ImageConfig = field(default_factory=ImageConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lighting: LightingConfig = field(default_factory=LightingConfig)
+    parcels: ParcelsConfig = field(default_factory=ParcelsConfig)
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    labels: LabelsConfig = field(default_factory=LabelsConfig)
+    pick: PickConfig = field(default_factory=PickConfig)
+    occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
+    splits: dict[str, float] = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
+
+
+# ------------------------------------------------------------------------------------ loading ---
+
+def load_config(preset: str | None = None, file: str | Path | None = None,
+                overrides: dict | None = None) -> GeneratorConfig:
+    """Resolve default <- preset <- file <- overrides into a checked GeneratorConfig."""
+    if preset is not None and preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; known presets: {', '.join(PRESETS)}", field="preset")
+    data: dict = {}
+    _merge(data, _read_yaml(PRESET_DIR / "default.yaml"), "default.yaml", "")
+    if preset not in (None, "default"):
+        _merge(data, _read_yaml(PRESET_DIR / f"{preset}.yaml"), f"{preset}.yaml", "")
+    if file is not None:
+        _merge(data, _read_yaml(Path(file)), str(file), "")
+    if overrides:
+        _merge(data, _expand_dotted(overrides), "overrides", "")
+    src = str(file) if file is not None else (f"preset {preset}" if preset else "preset default")
+    cfg = _build(GeneratorConfig, data, src, "")
+    _check(cfg, src)
+    return cfg
+
+
+def config_to_dict(cfg: GeneratorConfig) -> dict:
+    """The fully resolved config as JSON types (tuples become lists)."""
+    def conv(v: Any) -> Any:
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, (tuple, list)):
+            return [conv(x) for x in v]
+        if isinstance(v, dict):
+            return {str(k): conv(x) for k, x in v.items()}
+        return v
+    return conv(cfg)
+
+
+def config_from_dict(data: dict, *, source: str = "config") -> GeneratorConfig:
+    """Rebuild a config from :func:`config_to_dict` output (every key checked)."""
+    cfg = _build(GeneratorConfig, data, source, "")
+    _check(cfg, source)
+    return cfg
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("config file is missing", file=path) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"malformed YAML: {e}", file=path) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"the top level must be a mapping, got {type(data).__name__}", file=path)
+    return data
+
+
+def _expand_dotted(overrides: dict) -> dict:
+    out: dict = {}
+    for key, value in overrides.items():
+        parts = str(key).split(".")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {key!r} conflicts with another override", field=str(key))
+        if isinstance(value, dict) and isinstance(node.get(parts[-1]), dict):
+            _merge(node[parts[-1]], value, "overrides", str(key))
+        else:
+            node[parts[-1]] = value
+    return out
+
+
+# Keys whose values are free-form mappings (replaced whole, not merged key by key).
+_MAPPING_KEYS = {"parcels.categories", "layout.shares", "splits"}
+
+
+def _merge(dst: dict, src: dict, source: str, prefix: str) -> None:
+    for k, v in src.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict) and isinstance(dst.get(k), dict) and key not in _MAPPING_KEYS:
+            _merge(dst[k], v, source, key)
+        else:
+            dst[k] = v
+
+
+def _build(tp: Any, value: Any, source: str, key: str) -> Any:
+    """Type-checked construction; refuses unknown keys, naming the dotted key and the source."""
+    origin = get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"expected a mapping, got {value!r:.60}", file=source, field=key or "config")
+        fields = {f.name: f for f in dataclasses.fields(tp)}
+        unknown = sorted(set(value) - set(fields))
+        if unknown:
+            bad = f"{key}.{unknown[0]}" if key else str(unknown[0])
+            raise ConfigError(f"unknown key (known here: {', '.join(fields)})", file=source, field=bad)
+        hints = typing.get_type_hints(tp)
+        kwargs = {name: _build(hints[name], value[name], source, f"{key}.{name}" if key else name)
+                  for name in fields if name in value}
+        return tp(**kwargs)
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)][0]
+        return _build(inner, value, source, key)
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ConfigError(f"expected a list of {len(args)} values, got {value!r:.60}",
+                              file=source, field=key)
+        out = tuple(_build(a, v, source, f"{key}[{i}]")
+                    for i, (a, v) in enumerate(zip(args, value, strict=True)))
+        if len(out) == 2 and all(isinstance(x, (int, float)) for x in out) and out[0] > out[1]:
+            raise ConfigError(f"range [{out[0]}, {out[1]}] has its minimum above its maximum",
+                              file=source, field=key)
+        return out
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"expected a mapping, got {value!r:.60}", file=source, field=key)
+        _, vt = get_args(tp)
+        return {str(k): _build(vt, v, source, f"{key}.{k}") for k, v in value.items()}
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"expected true or false, got {value!r:.60}", file=source, field=key)
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"expected an integer, got {value!r:.60}", file=source, field=key)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"expected a finite number, got {value!r:.60}", file=source, field=key)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"expected a string, got {value!r:.60}", file=source, field=key)
+        return value
+    raise TypeError(f"unsupported config annotation {tp!r} at {key}")
+
+
+def _check(cfg: GeneratorConfig, source: str) -> None:
+    """Range and vocabulary checks that types alone cannot express."""
+    def need(ok: bool, key: str, msg: str) -> None:
+        if not ok:
+            raise ConfigError(msg, file=source, field=key)
+
+    need(cfg.renderer in ("tiny", "egl"), "renderer", f"is {cfg.renderer!r}; use 'tiny' or 'egl'")
+    need(16 <= cfg.image.width <= 4096, "image.width", "must be in 16..4096 pixels")
+    need(16 <= cfg.image.height <= 4096, "image.height", "must be in 16..4096 pixels")
+    need(cfg.camera.model in CAMERA_MODELS, "camera.model",
+         f"is {cfg.camera.model!r}; known: {', '.join(CAMERA_MODELS)}")
+    need(0.0 <= cfg.camera.tilt_deg[0] and cfg.camera.tilt_deg[1] <= 60.0, "camera.tilt_deg",
+         "must lie within [0, 60] degrees")
+    need(0.1 <= cfg.camera.frame_fill[0] and cfg.camera.frame_fill[1] <= 1.5, "camera.frame_fill",
+         "must lie within [0.1, 1.5]")
+    need(0 < cfg.camera.near_m < cfg.camera.far_m, "camera.near_m", "must be positive and below far_m")
+    need(cfg.lighting.level in LIGHT_LEVELS, "lighting.level",
+         f"is {cfg.lighting.level!r}; known: {', '.join(LIGHT_LEVELS)}")
+    need(cfg.lighting.lumens[0] > 0, "lighting.lumens", "must be positive")
+    need(cfg.lighting.reference_lumens > 0, "lighting.reference_lumens", "must be positive")
+    need(0.0 <= cfg.lighting.elevation_deg[0] and cfg.lighting.elevation_deg[1] <= 90.0,
+         "lighting.elevation_deg", "must lie within [0, 90] degrees")
+    need(1 <= cfg.parcels.count[0] and cfg.parcels.count[1] <= 60, "parcels.count", "must lie within [1, 60]")
+    for name, w in cfg.parcels.categories.items():
+        need(name in CATEGORIES, f"parcels.categories.{name}",
+             f"unknown category; known: {', '.join(CATEGORIES)}")
+        need(w >= 0, f"parcels.categories.{name}", "weights must be >= 0")
+    need(sum(cfg.parcels.categories.values()) > 0, "parcels.categories", "needs a positive weight")
+    need(16 <= cfg.parcels.texture_px <= 1024, "parcels.texture_px", "must be in 16..1024")
+    need(0 <= cfg.parcels.size_jitter < 0.5, "parcels.size_jitter", "must lie in [0, 0.5)")
+    for name, w in cfg.layout.shares.items():
+        need(name in LAYOUTS, f"layout.shares.{name}", f"unknown layout; known: {', '.join(LAYOUTS)}")
+        need(w >= 0, f"layout.shares.{name}", "shares must be >= 0")
+    need(sum(cfg.layout.shares.values()) > 0, "layout.shares", "needs a positive share")
+    ph = cfg.physics
+    need(0 < ph.timestep_s <= 0.02, "physics.timestep_s", "must lie in (0, 0.02] seconds")
+    need(ph.max_settle_steps >= ph.check_every >= 1, "physics.max_settle_steps",
+         "must be >= physics.check_every >= 1")
+    need(ph.max_attempts >= 1, "physics.max_attempts", "must be >= 1")
+    need(ph.solver_iterations >= 1, "physics.solver_iterations", "must be >= 1")
+    need(ph.rest_checks >= 1, "physics.rest_checks", "must be >= 1")
+    need(cfg.sensor.quantization in ("disparity", "mm"), "sensor.quantization",
+         f"is {cfg.sensor.quantization!r}; use 'disparity' or 'mm'")
+    for k in ("flying_pixel_prob", "edge_dropout_prob", "dark_dropout_prob"):
+        need(0.0 <= getattr(cfg.sensor, k) <= 1.0, f"sensor.{k}", "must be a probability in [0, 1]")
+    need(cfg.sensor.flying_pixel_prob + cfg.sensor.edge_dropout_prob <= 1.0, "sensor.edge_dropout_prob",
+         "flying_pixel_prob + edge_dropout_prob must not exceed 1")
+    need(0 < cfg.sensor.min_range_m < cfg.sensor.max_range_m, "sensor.min_range_m",
+         "must be positive and below max_range_m")
+    need(cfg.labels.cup_diameter_m > 0, "labels.cup_diameter_m", "must be positive")
+    need(0 < cfg.labels.picking_rect_scale <= 1, "labels.picking_rect_scale", "must lie in (0, 1]")
+    need(0 <= cfg.labels.min_occlusion_degree <= 1, "labels.min_occlusion_degree", "must lie in [0, 1]")
+    pk = cfg.pick
+    need(pk.lift_steps >= 1 and pk.hold_steps >= 0 and pk.resettle_steps >= 0, "pick.lift_steps",
+         "lift_steps must be >= 1, hold_steps and resettle_steps >= 0")
+    need(pk.max_translation_mm > 0 and pk.max_rotation_deg > 0, "pick.max_translation_mm",
+         "the stability thresholds must be positive")
+    if cfg.occlusion.target_degree is not None:
+        need(0.05 <= cfg.occlusion.target_degree <= 0.95, "occlusion.target_degree",
+             "must lie in [0.05, 0.95]")
+    need(cfg.occlusion.targets >= 0, "occlusion.targets", "must be >= 0")
+    need(set(cfg.splits) <= {"train", "val", "test"}, "splits", "split names must be train, val and test")
+    need(all(v >= 0 for v in cfg.splits.values()) and abs(sum(cfg.splits.values()) - 1.0) < 1e-6, "splits",
+         "fractions must be >= 0 and sum to 1")
