@@ -161,12 +161,17 @@ def read_image(path: str | Path, *, field: str, kind: str, shape: tuple[int, int
 
 
 def check_depth_units(depth: np.ndarray, *, path: str | Path, field: str = "depth") -> None:
-    """Refuse a depth map that is plainly not in millimetres (e.g. metres written as uint16)."""
+    """Refuse a depth map that is plainly not in millimetres (metres or centimetres written as
+    uint16) or that holds no reading at all. No RGB-D camera of this field reads below 100 mm."""
     valid = depth[depth > 0]
-    if valid.size and float(np.median(valid)) < 50:
-        raise FormatError(f"depth median {float(np.median(valid)):.0f} is below 50 mm: the depth looks "
-                          "like metres or centimetres, not millimetres", file=path, field=field,
-                          hint="multiply by 1000 before saving, or pass the right --depth-scale")
+    if not valid.size:
+        raise FormatError("depth holds no reading at all (every pixel is 0)", file=path, field=field,
+                          hint="check the export of the depth images; 0 means no reading")
+    med = float(np.median(valid))
+    if med < 100:
+        raise FormatError(f"depth median {med:.0f} is below 100 mm: the depth looks like metres or "
+                          "centimetres, not millimetres", file=path, field=field,
+                          hint="save depth as uint16 millimetres, or pass the right --depth-scale")
 
 
 # ----------------------------------------------------------------------------------- scenes ----

@@ -3,8 +3,8 @@
 Standard COCO instances JSON that pycocotools loads, plus the fields other tools and checks read:
 ``images[].{depth_file, regions_file, scene_id, camera}`` and ``annotations[].{instance_id,
 amodal_segmentation, sorting_face, occlusion_degree, pickable, keypoints, num_keypoints, grasp,
-pose_world, size_m}``. Image ids are 1..N in the dataset's scene order (train, val, test), and
-annotation ids 1..M in that order; parcels with no visible pixel are left out (COCO has no use for
+pose_world, size_m}``. Image ids are 1-based positions in the whole dataset's scene order (train, val, test),
+whatever split is exported, and annotation ids 1..M in export order; parcels with no visible pixel are left out (COCO has no use for
 an annotation of area 0) and counted in the summary.
 """
 
@@ -74,11 +74,19 @@ def annotation_json(ann_id: int, image_id: int, p: Parcel) -> dict[str, Any]:
     }
 
 
+def image_id_map(dataset: io.Dataset) -> dict[str, int]:
+    """scene id -> COCO image id: 1-based position in the whole dataset's scene order, so that an
+    image keeps its id whichever split is exported."""
+    return {sid: k + 1 for k, sid in enumerate(dataset.scene_ids)}
+
+
 def build_coco(dataset: io.Dataset, split: str | None = None) -> dict[str, Any]:
     """The COCO dict for a dataset (or one split), with ``info.skipped_empty`` counting area-0 parcels."""
     ids = dataset.split(split) if split else dataset.scene_ids
+    image_ids = image_id_map(dataset)
     images, anns, skipped = [], [], 0
-    for image_id, sid in enumerate(ids, start=1):
+    for sid in ids:
+        image_id = image_ids[sid]
         scene = dataset.scene(sid)
         images.append(image_json(image_id, scene))
         for p in scene.parcels:
