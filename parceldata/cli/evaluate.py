@@ -1,17 +1,149 @@
-"""`parceldata evaluate` (being built in issue 4)."""
+"""`parceldata evaluate`: score predictions with every metric that applies (issue 4).
+
+Two forms:
+- ``--data DIR --pred PRED.json [--regions PRED_DIR] [--picks LOG.json] [--out metrics.json]``
+  against a ParcelData dataset;
+- ``--coco-gt GT.json --pred PRED.json --iou-type bbox|segm`` against any COCO file.
+
+Prints a table, says why each metric that does not apply was skipped, and writes the metrics as JSON.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+from typing import Any
 
-from parceldata.cli._common import add_command, not_available
+from parceldata.cli._common import add_command, progress
+from parceldata.errors import ConfigError
+
+EXAMPLE = """\
+parceldata evaluate --data data/tiny --pred runs/msst/pred.json --regions runs/msst/regions --out metrics.json
+parceldata evaluate --coco-gt instances_val2014_100.json --pred fake_bbox_results.json --iou-type bbox"""
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "evaluate", "not available yet (issue 4)", "parceldata evaluate --help")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    p = add_command(
+        sub,
+        "evaluate",
+        "score predictions: COCO AP/AR, P/R/F1, PA/MIoU, TOP1, NME, grasp MAE, stability",
+        EXAMPLE,
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", type=Path, metavar="DIR", help="a ParcelData dataset (ground truth)")
+    src.add_argument("--coco-gt", type=Path, metavar="GT.json", help="any COCO ground-truth file")
+    p.add_argument(
+        "--pred",
+        type=Path,
+        nargs="+",
+        metavar="PRED.json",
+        help="COCO results file(s), with the optional fields keypoints, grasp, occlusion_degree; "
+        "several files are runs: means and standard deviations are reported",
+    )
+    p.add_argument(
+        "--regions",
+        type=Path,
+        metavar="PRED_DIR",
+        help="folder of region predictions <image_id>.png (uint8 0/1/2); --data only",
+    )
+    p.add_argument(
+        "--picks", type=Path, metavar="LOG.json", help="pick log: stability and success rate; --data only"
+    )
+    p.add_argument(
+        "--latency", type=Path, metavar="LAT.json", help="latency record to carry into the metrics"
+    )
+    p.add_argument("--split", help="evaluate one split of the dataset (default: all scenes)")
+    p.add_argument(
+        "--iou-type", choices=("bbox", "segm"), default="bbox", help="COCO IoU type (default bbox)"
+    )
+    p.add_argument(
+        "--score-threshold",
+        type=float,
+        default=0.5,
+        help="operating point for precision/recall/F1 and the matched-pair metrics (default 0.5)",
+    )
+    p.add_argument("--out", type=Path, metavar="FILE", help="write the metrics JSON here")
     return p
 
 
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.4f}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}={_fmt(x)}" for k, x in v.items())
+    return str(v)
+
+
+def table(metrics: dict[str, Any]) -> str:
+    """The metrics as a two-column text table (mean ± std where several runs were given)."""
+    import pandas as pd
+
+    rows = []
+    for k, v in metrics.items():
+        if k.endswith("_std"):
+            continue
+        items = v.items() if isinstance(v, dict) and k.endswith("_per_class") else [(None, v)]
+        for sub, x in items:
+            s = _fmt(x)
+            std = metrics.get(f"{k}_std")
+            if isinstance(std, float):
+                s += f" ± {std:.4f}"
+            rows.append((k if sub is None else f"{k}[{sub}]", s))
+    if not rows:
+        return "(no metric applies)"
+    df = pd.DataFrame(rows, columns=["metric", "value"])
+    return df.to_string(
+        index=False, justify="left", formatters={"metric": lambda s: f"{s:<28}", "value": lambda s: f"{s}"}
+    )
+
+
 def run(args: argparse.Namespace) -> int:
-    return not_available("evaluate", "issue 4")
+    from eval import evaluate as ev
+    from parceldata import io
+
+    if args.coco_gt is not None:
+        if args.pred is None:
+            raise ConfigError("--coco-gt needs --pred", field="--pred")
+        for flag in ("regions", "picks", "split"):
+            if getattr(args, flag) is not None:
+                raise ConfigError(f"--{flag} needs --data (a ParcelData dataset)", field=f"--{flag}")
+        runs = [
+            ev.evaluate_coco_file(
+                args.coco_gt, p, iou_type=args.iou_type, score_threshold=args.score_threshold
+            )
+            for p in args.pred
+        ]
+    else:
+        if args.pred is None and args.regions is None and args.picks is None:
+            raise ConfigError("give at least one of --pred, --regions or --picks", field="--pred")
+        preds = args.pred or [None]
+        runs = [
+            ev.evaluate_dataset(
+                args.data,
+                p,
+                regions_dir=args.regions,
+                picks_path=args.picks,
+                latency_path=args.latency,
+                split=args.split,
+                iou_type=args.iou_type,
+                score_threshold=args.score_threshold,
+                progress=lambda it: progress(it, desc="regions", unit="img"),
+            )
+            for p in preds
+        ]
+    if args.coco_gt is not None and args.latency is not None:
+        for r in runs:
+            ev.latency_block(args.latency, r)
+    res = ev.combine_runs(runs)
+    print(table(res.metrics))
+    for k, why in res.skipped.items():
+        print(f"skipped {k}: {why}")
+    if res.counts:
+        print("counted: " + ", ".join(f"{k}={v}" for k, v in res.counts.items()))
+    if args.out is not None:
+        io.atomic_write_json(args.out, res.metrics)
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0

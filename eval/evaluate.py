@@ -1,0 +1,463 @@
+"""The orchestration behind ``parceldata evaluate``: every metric that applies to a set of predictions.
+
+Two entry points:
+- :func:`evaluate_coco_file`: any COCO ground-truth file against a COCO results file (bbox or segm),
+  plus precision / recall / F1 / ROC AUC and, where the ground truth carries ParcelData's extension
+  fields, the keypoint, grasp and occlusion metrics;
+- :func:`evaluate_dataset`: a ParcelData dataset (its ground truth built by the COCO exporter, so
+  image ids are the export's) against results and/or region PNGs, and optionally a pick log.
+
+Predictions are matched to ground truth for the per-parcel metrics (keypoint NME, grasp position and
+pose, occlusion degree) greedily by score, at box IoU >= 0.5, per image and category (COCO's rule,
+:func:`eval.detection.greedy_match`), among predictions scoring at least the score threshold.
+Metrics that cannot apply are left out, with the reason in ``skipped``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pycocotools import mask as mask_utils
+
+from eval import coco as coco_metrics_mod
+from eval import detection, grasp, keypoints, predictions, regions, stability, top1
+from parceldata import camera, io
+from parceldata.errors import FormatError
+
+DETECTION_KEYS = coco_metrics_mod.COCO_KEYS
+
+
+@dataclass
+class EvalResult:
+    """Metric values (JSON-ready), the reasons for metrics left out, and what was counted."""
+
+    metrics: dict[str, Any] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- ground truth -----
+
+
+def _check_gt(gt: Any, file: str | Path) -> dict[str, Any]:
+    if not isinstance(gt, dict):
+        raise FormatError("a COCO file must be a JSON object", file=file)
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(gt.get(key), list):
+            raise FormatError(f"'{key}' is missing or not a list", file=file, field=key)
+    for k, img in enumerate(gt["images"]):
+        for key in ("id", "width", "height"):
+            if not isinstance(img, dict) or not isinstance(img.get(key), int):
+                raise FormatError(
+                    f"images[{k}] needs an integer '{key}'", file=file, field=f"images[{k}].{key}"
+                )
+    for k, a in enumerate(gt["annotations"]):
+        for key in ("image_id", "category_id", "bbox", "area"):
+            if not isinstance(a, dict) or key not in a:
+                raise FormatError(
+                    f"annotations[{k}] needs '{key}'", file=file, field=f"annotations[{k}].{key}"
+                )
+    return gt
+
+
+def gt_images(gt: dict[str, Any]) -> dict[int, tuple[int, int]]:
+    """image id -> (width, height)."""
+    return {int(i["id"]): (int(i["width"]), int(i["height"])) for i in gt["images"]}
+
+
+def gt_as_predictions(gt: dict[str, Any]) -> list[dict[str, Any]]:
+    """The ground truth written as a results list (score 1, every extension field that is present).
+
+    A perfect prediction: evaluating it must give AP = 1 and every error 0. Used by the tests and as
+    a worked example of the results format.
+    """
+    out = []
+    for a in gt["annotations"]:
+        if a.get("iscrowd", 0):
+            continue
+        r: dict[str, Any] = {
+            "image_id": a["image_id"],
+            "category_id": a["category_id"],
+            "score": 1.0,
+            "bbox": list(a["bbox"]),
+            "segmentation": dict(a["segmentation"]),
+        }
+        if a.get("num_keypoints"):
+            r["keypoints"] = list(a["keypoints"])
+        g = a.get("grasp")
+        if g and g.get("point_px") is not None:
+            r["grasp"] = {"point_px": list(g["point_px"])}
+            if g.get("normal_cam") is not None:
+                r["grasp"]["normal_cam"] = list(g["normal_cam"])
+            if g.get("point_cam") is not None:
+                r["grasp"]["point_cam"] = list(g["point_cam"])
+        if a.get("occlusion_degree") is not None:
+            r["occlusion_degree"] = a["occlusion_degree"]
+        out.append(r)
+    return out
+
+
+# ------------------------------------------------------------------------- metric groups ------
+
+
+def _coco_block(
+    gt_coco: Any, preds: list[dict[str, Any]], iou_type: str, prefix: str, res: EvalResult
+) -> None:
+    vals = coco_metrics_mod.coco_metrics(gt_coco, preds, iou_type)
+    for k, v in vals.items():
+        if v is None:
+            res.skipped[prefix + k] = f"no ground-truth object in that size range ({iou_type})"
+        else:
+            res.metrics[prefix + k] = v
+
+
+def detection_block(
+    gt: dict[str, Any], preds: list[dict[str, Any]], iou_type: str, score_threshold: float, res: EvalResult
+) -> None:
+    """COCO AP/AR (bbox or segm; segm also beside bbox when every prediction has a mask), P/R/F1, AUC."""
+    gt_coco = coco_metrics_mod.coco_from_dict(gt)
+    has_segm = bool(preds) and all("segmentation" in p for p in preds)
+    if iou_type == "segm" and preds and not has_segm:
+        raise FormatError("segm evaluation needs a 'segmentation' in every prediction", field="segmentation")
+    _coco_block(gt_coco, preds, iou_type, "", res)
+    if iou_type == "bbox":
+        if has_segm:
+            _coco_block(gt_coco, preds, "segm", "segm_", res)
+        else:
+            res.skipped["segm_AP..segm_ARl"] = "the predictions carry no masks"
+    pr = detection.detection_metrics(gt, preds, score_threshold=score_threshold, iou_threshold=0.5)
+    why = {
+        "precision": "no detection at or above the score threshold",
+        "recall": "no ground-truth object",
+        "F1": "precision or recall undefined",
+        "ROC_AUC": "needs both matched and unmatched detections (it ranks true against false ones)",
+    }
+    for k, v in pr.items():
+        if v is None:
+            res.skipped[k] = why[k]
+        else:
+            res.metrics[k] = v
+    res.counts["predictions"] = len(preds)
+    res.counts["gt_objects"] = sum(1 for a in gt["annotations"] if not a.get("iscrowd", 0))
+
+
+def instance_block(
+    gt: dict[str, Any],
+    preds: list[dict[str, Any]],
+    score_threshold: float,
+    res: EvalResult,
+    depth_of: Callable[[int], tuple[np.ndarray, np.ndarray] | None] | None = None,
+) -> None:
+    """Keypoint NME, grasp position (px, mm) and pose MAE, occlusion MAE over matched pairs.
+
+    ``depth_of(image_id)`` gives ``(depth_m, K)`` to lift a predicted grasp pixel without ``point_cam``.
+    """
+    m = detection.match_coco(gt, preds, iou_threshold=0.5, score_threshold=score_threshold)
+    anns = gt["annotations"]
+    res.counts["matched"] = len(m.pairs)
+    kp_p, kp_g, kp_v, kp_n = [], [], [], []
+    px_p, px_g, mm_p, mm_g, n_p, n_g, od_p, od_g = [], [], [], [], [], [], [], []
+    no_depth = 0
+    for ri, gi in m.pairs:
+        p, a = preds[ri], anns[gi]
+        if "keypoints" in p and a.get("num_keypoints") and a.get("sorting_face"):
+            face = a["sorting_face"].get("complete") or a["sorting_face"].get("visible")
+            diag = keypoints.face_diagonal_px(mask_utils.toBbox(predictions._rle_bytes(face)))
+            if diag > 0:
+                kp_p.append(np.reshape(p["keypoints"], (-1, 3))[:, :2])
+                g = np.reshape(np.asarray(a["keypoints"], np.float64), (-1, 3))
+                kp_g.append(g[:, :2])
+                kp_v.append(g[:, 2])
+                kp_n.append(diag)
+        pg, ag = p.get("grasp"), a.get("grasp")
+        if pg and ag and ag.get("point_px") is not None:
+            px_p.append(pg["point_px"])
+            px_g.append(ag["point_px"])
+            if ag.get("point_cam") is not None:
+                p3 = pg.get("point_cam")
+                if p3 is None and depth_of is not None:
+                    dk = depth_of(p["image_id"])
+                    if dk is not None:
+                        p3 = grasp.lift_pixel(np.asarray(pg["point_px"]), dk[0], dk[1], window=0)
+                if p3 is not None:
+                    mm_p.append(p3)
+                    mm_g.append(ag["point_cam"])
+                else:
+                    no_depth += 1
+            if pg.get("normal_cam") is not None and ag.get("normal_cam") is not None:
+                n_p.append(pg["normal_cam"])
+                n_g.append(ag["normal_cam"])
+        if "occlusion_degree" in p and a.get("occlusion_degree") is not None:
+            od_p.append(p["occlusion_degree"])
+            od_g.append(a["occlusion_degree"])
+
+    if kp_p:
+        res.metrics["NME"] = keypoints.keypoint_nme(
+            np.array(kp_p), np.array(kp_g), np.array(kp_v), np.array(kp_n)
+        )
+        res.counts["NME_pairs"] = len(kp_p)
+    else:
+        res.skipped["NME"] = "no matched prediction with keypoints against ground truth with keypoints"
+    if px_p:
+        res.metrics["position_mae_px"] = grasp.mae(grasp.position_errors_px(np.array(px_p), np.array(px_g)))
+        res.counts["grasp_pairs"] = len(px_p)
+    else:
+        res.skipped["position_mae_px"] = (
+            "no matched prediction with a grasp against ground truth with a grasp"
+        )
+    if mm_p:
+        res.metrics["position_mae_mm"] = grasp.mae(grasp.position_errors_mm(np.array(mm_p), np.array(mm_g)))
+    else:
+        res.skipped["position_mae_mm"] = (
+            "no 3-D pair: the ground truth has no point_cam, or the prediction "
+            "has no point_cam and there is no depth to lift it"
+        )
+    if no_depth:
+        res.counts["grasp_without_depth"] = no_depth
+    if n_p:
+        ang = grasp.normal_angle_errors_rad(np.array(n_p), np.array(n_g))
+        res.metrics["pose_mae_deg"] = math.degrees(grasp.mae(ang))
+        res.metrics["pose_mae_rad"] = grasp.mae(ang)
+    else:
+        res.skipped["pose_mae_deg"] = "no matched pair with both a predicted and a true normal_cam"
+    if od_p:
+        res.metrics["occlusion_mae"] = grasp.mae(grasp.abs_errors(np.array(od_p), np.array(od_g)))
+    else:
+        res.skipped["occlusion_mae"] = "no matched pair with both a predicted and a true occlusion_degree"
+
+
+def regions_block(pairs: Any, res: EvalResult) -> None:
+    """PA, per-class PA, IoU, MIoU (mmsegmentation) and TOP1 over an iterable of
+    ``(gt_regions, pred_regions, gt_graspable)`` (H, W) arrays, one triple per image."""
+    cm = np.zeros((regions.NUM_CLASSES, regions.NUM_CLASSES), np.int64)
+    hits = []
+    n = 0
+    for gt_r, pred_r, grasp_gt in pairs:
+        cm += regions.confusion_matrix(gt_r, pred_r)
+        hits.append(top1.top1_hit(pred_r == 1, grasp_gt))
+        n += 1
+    res.counts["region_images"] = n
+    rm = regions.region_metrics(cm)
+    for k in ("PA", "MIoU"):
+        if rm[k] is None:
+            res.skipped[k] = "no labelled pixel"
+        else:
+            res.metrics[k] = rm[k]
+    res.metrics["PA_per_class"] = rm["PA_per_class"]
+    res.metrics["IoU_per_class"] = rm["IoU_per_class"]
+    t1 = top1.top1_precision(hits)
+    res.counts["TOP1_images"] = sum(h is not None for h in hits)
+    if t1 is None:
+        res.skipped["TOP1"] = "no image has a predicted pickable region"
+    else:
+        res.metrics["TOP1"] = t1
+
+
+# ----------------------------------------------------------------------------- pick logs ------
+
+
+def read_pick_log(path: str | Path) -> tuple[list[float | None], list[stability.RoundOutcome]]:
+    """Read a pick log (format in .notes/evaluate.md): per-pick stability shares and round outcomes."""
+    path = Path(path)
+    data = io.read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("rounds"), list):
+        raise FormatError("a pick log is an object with a 'rounds' list", file=path, field="rounds")
+    shares: list[float | None] = []
+    rounds = []
+    for i, rnd in enumerate(data["rounds"]):
+        where = f"rounds[{i}]"
+        if (
+            not isinstance(rnd, dict)
+            or not isinstance(rnd.get("n_parcels"), int)
+            or not isinstance(rnd.get("picks"), list)
+        ):
+            raise FormatError("needs an integer 'n_parcels' and a 'picks' list", file=path, field=where)
+        n_ok = 0
+        for j, pk in enumerate(rnd["picks"]):
+            f = f"{where}.picks[{j}]"
+            if not isinstance(pk, dict) or not {"picked", "success", "boxes_before", "boxes_after"} <= set(
+                pk
+            ):
+                raise FormatError(
+                    "needs 'picked', 'success', 'boxes_before' and 'boxes_after'", file=path, field=f
+                )
+            if not isinstance(pk["success"], bool):
+                raise FormatError("must be true or false", file=path, field=f + ".success")
+            boxes = {}
+            for side in ("boxes_before", "boxes_after"):
+                if not isinstance(pk[side], dict):
+                    raise FormatError("must map instance id -> [x, y, w, h]", file=path, field=f"{f}.{side}")
+                parsed = {}
+                for k, b in pk[side].items():
+                    if (
+                        not (
+                            isinstance(b, list)
+                            and len(b) == 4
+                            and all(isinstance(v, (int, float)) for v in b)
+                            and all(math.isfinite(v) for v in b)
+                        )
+                        or not str(k).isdigit()
+                    ):
+                        raise FormatError(
+                            f"entry {k!r} must be a finite [x, y, w, h] under an integer id",
+                            file=path,
+                            field=f"{f}.{side}",
+                        )
+                    parsed[int(k)] = b
+                boxes[side] = parsed
+            shares.append(
+                stability.pick_stability(boxes["boxes_before"], boxes["boxes_after"], int(pk["picked"]))
+            )
+            n_ok += pk["success"]
+        try:
+            rounds.append(
+                stability.RoundOutcome(n_parcels=rnd["n_parcels"], attempts=len(rnd["picks"]), sorted=n_ok)
+            )
+        except ValueError as e:
+            raise FormatError(str(e), file=path, field=where) from None
+    return shares, rounds
+
+
+def picks_block(path: str | Path, res: EvalResult) -> None:
+    shares, rounds = read_pick_log(path)
+    out = {**stability.stability_summary(shares), **stability.sorting_success(rounds)}
+    for k, v in out.items():
+        if v is None:
+            res.skipped[k] = "the pick log has no pick of that kind"
+        else:
+            res.metrics[k] = v
+    res.counts["picks"] = len(shares)
+    res.counts["rounds"] = len(rounds)
+
+
+def latency_block(path: str | Path, res: EvalResult) -> None:
+    """Carry a latency record (``eval.latency.LatencyReport.to_dict()``) into the metrics."""
+    data = io.read_json(path)
+    need = ("median_ms", "fps", "runs", "warmup", "batch_size", "threads", "device", "input_size")
+    if not isinstance(data, dict) or any(k not in data for k in need):
+        raise FormatError(
+            f"a latency record needs {', '.join(need)}",
+            file=path,
+            hint="write eval.latency.measure_latency(...).to_dict()",
+        )
+    for k in ("median_ms", "fps"):
+        if not isinstance(data[k], (int, float)) or not math.isfinite(data[k]) or data[k] < 0:
+            raise FormatError("must be a finite number >= 0", file=path, field=k)
+    res.metrics["latency_ms"] = float(data["median_ms"])
+    res.metrics["FPS"] = float(data["fps"])
+    res.metrics["latency_setup"] = {
+        k: data[k] for k in ("runs", "warmup", "batch_size", "threads", "device", "input_size")
+    }
+
+
+# --------------------------------------------------------------------------- entry points ------
+
+
+def evaluate_coco_file(
+    gt_path: str | Path, pred_path: str | Path, *, iou_type: str = "bbox", score_threshold: float = 0.5
+) -> EvalResult:
+    """Score a COCO results file against any COCO ground-truth file."""
+    gt = _check_gt(io.read_json(gt_path), gt_path)
+    preds = predictions.read_predictions(
+        pred_path, images=gt_images(gt), category_ids={int(c["id"]) for c in gt["categories"]}
+    )
+    res = EvalResult()
+    detection_block(gt, preds, iou_type, score_threshold, res)
+    if any(("grasp" in a or "keypoints" in a or "occlusion_degree" in a) for a in gt["annotations"]):
+        instance_block(gt, preds, score_threshold, res)
+    return res
+
+
+def evaluate_dataset(
+    data_dir: str | Path,
+    pred_path: str | Path | None = None,
+    *,
+    regions_dir: str | Path | None = None,
+    picks_path: str | Path | None = None,
+    latency_path: str | Path | None = None,
+    split: str | None = None,
+    iou_type: str = "bbox",
+    score_threshold: float = 0.5,
+    progress: Callable[[Any], Any] = lambda it: it,
+) -> EvalResult:
+    """Score predictions against a ParcelData dataset (or one split) with every metric that applies."""
+    from parceldata.exporters.coco import build_coco
+
+    ds = io.Dataset(data_dir)
+    gt = build_coco(ds, split)
+    images = gt_images(gt)
+    scene_of = {int(i["id"]): i["scene_id"] for i in gt["images"]}
+    res = EvalResult()
+    res.counts["images"] = len(images)
+    if pred_path is not None:
+        preds = predictions.read_predictions(
+            pred_path, images=images, category_ids={int(c["id"]) for c in gt["categories"]}
+        )
+        detection_block(gt, preds, iou_type, score_threshold, res)
+
+        @functools.lru_cache(maxsize=4)  # pairs come grouped by image; keep a few depth maps, not all
+        def depth_of(image_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+            scene = ds.scene(scene_of[image_id])
+            arr = ds.arrays(scene, need=("depth_clean", "depth"))
+            d = arr.depth_clean if arr.depth_clean is not None else arr.depth
+            if d is None:
+                return None
+            return camera.depth_png_to_metres(d, scene.camera.depth_scale), np.asarray(scene.camera.K)
+
+        instance_block(gt, preds, score_threshold, res, depth_of=depth_of)
+    else:
+        res.skipped["AP..ARl, NME, grasp, occlusion"] = "no --pred file given"
+    if regions_dir is not None:
+        paths = predictions.region_prediction_paths(regions_dir, images)
+
+        def triples() -> Any:
+            for image_id in progress(sorted(images)):
+                w, h = images[image_id]
+                scene = ds.scene(scene_of[image_id])
+                arr = ds.arrays(scene, need=("regions", "instances"))
+                pred = predictions.read_region_prediction(paths[image_id], w, h)
+                gt_grasp = top1.graspable_truth(
+                    arr.regions, arr.instances, [p.instance_id for p in scene.parcels if p.pickable]
+                )
+                yield arr.regions, pred, gt_grasp
+
+        regions_block(triples(), res)
+    else:
+        res.skipped["PA, MIoU, TOP1"] = "no --regions folder given"
+    if picks_path is not None:
+        picks_block(picks_path, res)
+    if latency_path is not None:
+        latency_block(latency_path, res)
+    return res
+
+
+def combine_runs(results: list[EvalResult]) -> EvalResult:
+    """Mean over runs of every scalar metric, with ``<key>_std`` (sample std, seed 001 Table 5) beside it.
+
+    Per-class dicts are averaged per class. A metric missing from some run is reported from the runs
+    that have it, and ``runs`` counts them all.
+    """
+    if len(results) == 1:
+        return results[0]
+    out = EvalResult(skipped=dict(results[0].skipped), counts={"runs": len(results)})
+    keys = list(dict.fromkeys(k for r in results for k in r.metrics))
+    for k in keys:
+        vals = [r.metrics[k] for r in results if k in r.metrics]
+        if all(isinstance(v, (int, float)) for v in vals):
+            mean, std = grasp.mean_std(vals)
+            out.metrics[k] = mean
+            out.metrics[f"{k}_std"] = std
+        elif all(isinstance(v, dict) for v in vals):
+            out.metrics[k] = {
+                c: (None if any(v.get(c) is None for v in vals) else grasp.mean_std([v[c] for v in vals])[0])
+                for c in vals[0]
+            }
+        else:
+            out.metrics[k] = vals[0]
+    return out

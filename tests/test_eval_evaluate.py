@@ -1,0 +1,213 @@
+"""`parceldata evaluate` end to end on a generated dataset: perfect predictions score perfectly, and
+bad input gets a clear error naming the entry."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eval import evaluate as ev
+from parceldata import io
+from parceldata.cli import main
+from parceldata.exporters.coco import build_coco
+from parceldata.testing import make_toy_dataset
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory) -> tuple[Path, dict]:
+    root = make_toy_dataset(tmp_path_factory.mktemp("toy") / "ds", n_scenes=3, seed=0, size=(160, 120))
+    return root, build_coco(io.Dataset(root))
+
+
+def write_json(path: Path, obj) -> Path:
+    path.write_text(json.dumps(obj))
+    return path
+
+
+def gt_regions(root: Path, gt: dict, out: Path) -> Path:
+    out.mkdir(exist_ok=True)
+    for img in gt["images"]:
+        png = io.read_image(root / img["regions_file"], field="regions", kind="regions")
+        io.write_png(out / f"{img['id']}.png", png)
+    return out
+
+
+def test_ground_truth_as_predictions_scores_perfectly(toy, tmp_path, capsys):
+    root, gt = toy
+    preds = ev.gt_as_predictions(gt)
+    assert len(preds) >= 6 and all("grasp" in p and "keypoints" in p for p in preds)
+    pred = write_json(tmp_path / "pred.json", preds)
+    regions = gt_regions(root, gt, tmp_path / "regions")
+    out = tmp_path / "metrics.json"
+    assert (
+        main(
+            [
+                "evaluate",
+                "--data",
+                str(root),
+                "--pred",
+                str(pred),
+                "--regions",
+                str(regions),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    m = json.loads(out.read_text())
+    for k in ("AP", "AP50", "AP75", "AR100", "precision", "recall", "F1", "PA", "MIoU", "segm_AP"):
+        assert m[k] == pytest.approx(1.0), k
+    for k in ("NME", "position_mae_px", "position_mae_mm", "pose_mae_deg", "occlusion_mae"):
+        assert m[k] == pytest.approx(0.0, abs=1e-9), k
+    assert set(m["PA_per_class"]) == {"background", "pickable", "unpickable"}
+    assert all(v == pytest.approx(1.0) for v in m["IoU_per_class"].values())
+    assert 0.0 <= m["TOP1"] <= 1.0
+    printed = capsys.readouterr().out
+    assert "MIoU" in printed and "skipped" in printed  # ROC_AUC has no negatives: said why
+
+
+def test_grasp_lifted_from_depth_without_point_cam(toy, tmp_path):
+    root, gt = toy
+    preds = ev.gt_as_predictions(gt)
+    for p in preds:
+        p["grasp"].pop("point_cam")
+        od = p["occlusion_degree"]
+        p["occlusion_degree"] = od - 0.1 if od >= 0.1 else od + 0.1  # every one off by exactly 0.1
+    res = ev.evaluate_dataset(root, write_json(tmp_path / "p.json", preds))
+    # lifted with the clean depth PNG (1 mm steps): sub-millimetre, not exactly 0
+    assert res.metrics["position_mae_mm"] < 0.6
+    assert res.metrics["occlusion_mae"] == pytest.approx(0.1)
+
+
+def test_shifted_predictions_give_the_expected_errors(toy, tmp_path):
+    root, gt = toy
+    preds = ev.gt_as_predictions(gt)
+    for p in preds:
+        p["grasp"]["point_px"] = [p["grasp"]["point_px"][0] + 3, p["grasp"]["point_px"][1] + 4]
+    res = ev.evaluate_dataset(root, write_json(tmp_path / "p.json", preds))
+    assert res.metrics["position_mae_px"] == pytest.approx(5.0)
+
+
+def test_empty_predictions_score_zero(toy, tmp_path):
+    root, _ = toy
+    for content in ("[]", ""):
+        res = ev.evaluate_dataset(
+            root, write_json(tmp_path / "e.json", []) if content else _write(tmp_path / "e0.json", content)
+        )
+        assert res.metrics["AP"] == 0.0 and res.metrics["AR100"] == 0.0
+        assert "NME" in res.skipped and "NME" not in res.metrics
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "mutate, field, words",
+    [
+        (lambda p: p.__setitem__("image_id", 999), "image_id", "unknown image id 999"),
+        (lambda p: p.__setitem__("category_id", 42), "category_id", "unknown category 42"),
+        (lambda p: p.__setitem__("bbox", [1.0, 2.0, 3.0]), "bbox", "4 numbers, got 3 values"),
+        (lambda p: p.__setitem__("score", float("nan")), "score", "finite"),
+        (
+            lambda p: p["grasp"].__setitem__("normal_cam", [0.0, float("inf"), 1.0]),
+            "grasp.normal_cam",
+            "NaN or infinity",
+        ),
+        (lambda p: p.__setitem__("keypoints", [1.0] * 11), "keypoints", "12 numbers"),
+        (lambda p: p.__setitem__("occlusion_degree", 1.5), "occlusion_degree", "[0, 1]"),
+        (lambda p: p.__setitem__("extra", 1), "extra", "unknown field"),
+    ],
+)
+def test_bad_predictions_name_the_entry(toy, tmp_path, capsys, mutate, field, words):
+    root, gt = toy
+    preds = ev.gt_as_predictions(gt)
+    mutate(preds[2])
+    pred = tmp_path / "bad.json"
+    pred.write_text(json.dumps(preds))  # json writes NaN/Infinity literals, as careless writers do
+    assert main(["evaluate", "--data", str(root), "--pred", str(pred)]) == 1
+    err = capsys.readouterr().err
+    assert "bad.json" in err and f"field '{field}'" in err and "prediction [2]" in err and words in err
+    assert "Traceback" not in err
+
+
+def test_bad_region_pngs(toy, tmp_path, capsys):
+    root, gt = toy
+    pred = write_json(tmp_path / "pred.json", ev.gt_as_predictions(gt))
+    regions = gt_regions(root, gt, tmp_path / "regions")
+    first = regions / f"{gt['images'][0]['id']}.png"
+    good = first.read_bytes()
+    io.write_png(first, np.zeros((60, 80), np.uint8))
+    assert main(["evaluate", "--data", str(root), "--pred", str(pred), "--regions", str(regions)]) == 1
+    assert "does not match" in capsys.readouterr().err
+    io.write_png(first, np.full((120, 160), 7, np.uint8))
+    assert main(["evaluate", "--data", str(root), "--regions", str(regions)]) == 1
+    err = capsys.readouterr().err
+    assert "values [7]" in err and first.name in err
+    first.write_bytes(good)
+    io.write_png(regions / "999.png", np.zeros((120, 160), np.uint8))
+    assert main(["evaluate", "--data", str(root), "--regions", str(regions)]) == 1
+    assert "999.png does not name a known image id" in capsys.readouterr().err
+
+
+def test_pick_log_and_runs(toy, tmp_path):
+    root, gt = toy
+    log = {
+        "rounds": [
+            {
+                "n_parcels": 2,
+                "picks": [
+                    {
+                        "picked": 1,
+                        "success": True,
+                        "boxes_before": {"1": [0, 0, 10, 10], "2": [20, 0, 10, 10]},
+                        "boxes_after": {"2": [20, 0, 10, 10]},
+                    },
+                    {"picked": 2, "success": True, "boxes_before": {"2": [20, 0, 10, 10]}, "boxes_after": {}},
+                ],
+            },
+            {
+                "n_parcels": 2,
+                "picks": [
+                    {
+                        "picked": 1,
+                        "success": False,
+                        "boxes_before": {"1": [0, 0, 10, 10], "2": [20, 0, 10, 10]},
+                        "boxes_after": {"1": [0, 0, 10, 10], "2": [25, 0, 10, 10]},
+                    }
+                ],
+            },
+        ]
+    }
+    res = ev.evaluate_dataset(root, picks_path=write_json(tmp_path / "log.json", log))
+    assert res.metrics["stability_map"] == pytest.approx(0.5)  # picks with others: 1.0 and 0.0
+    assert res.metrics["sorting_success_pick"] == pytest.approx(2 / 3)
+    assert res.metrics["sorting_success_round"] == pytest.approx(0.5)
+    # Several prediction files are runs: mean and sample std.
+    p1 = ev.gt_as_predictions(gt)
+    p2 = ev.gt_as_predictions(gt)
+    for p in p2:
+        p["grasp"]["point_px"] = [p["grasp"]["point_px"][0] + 2, p["grasp"]["point_px"][1]]
+    out = tmp_path / "m.json"
+    assert (
+        main(
+            [
+                "evaluate",
+                "--data",
+                str(root),
+                "--pred",
+                str(write_json(tmp_path / "a.json", p1)),
+                str(write_json(tmp_path / "b.json", p2)),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    m = json.loads(out.read_text())
+    assert m["position_mae_px"] == pytest.approx(1.0) and m["position_mae_px_std"] == pytest.approx(2**0.5)
