@@ -377,6 +377,15 @@ def _check_folder(out: Path, spec: RunSpec, n_scenes: int) -> None:
             raise _refuse(out, f"it holds an interrupted run of another config ({str(h)[:19]}..., this run is "
                                f"{ours[:19]}...)")
         known = True
+    config_path = out / CONFIG_FILE
+    if config_path.exists():
+        try:
+            h = io.config_hash(yaml.safe_load(config_path.read_text(encoding="utf-8")))
+        except (yaml.YAMLError, UnicodeDecodeError, ValueError, TypeError) as e:
+            raise _refuse(out, f"its {CONFIG_FILE} cannot be read ({e})") from None
+        if h != ours:
+            raise _refuse(out, f"its {CONFIG_FILE} is of another config ({h[:19]}..., this run is {ours[:19]}...)")
+        known = True
     if not known:
         others = sorted(p.name for p in out.iterdir() if not p.name.startswith(".tmp-"))
         if others:

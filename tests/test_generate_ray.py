@@ -1,0 +1,50 @@
+"""The Ray backend gives the same bytes as the local one (on a local ``ray.init(num_cpus=2)``)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+from test_generate_runner import FakeCfg, gen, spec, tree_bytes
+
+from parceldata import io
+from parceldata.errors import ConfigError
+
+ray = pytest.importorskip("ray")
+
+TESTS = str(Path(__file__).resolve().parent)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    if ray.is_initialized():
+        ray.shutdown()
+    # The fake scene function lives in this tests folder; Ray's workers need it on their path.
+    path = os.pathsep.join(p for p in (TESTS, os.environ.get("PYTHONPATH", "")) if p)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR",
+             runtime_env={"env_vars": {"PYTHONPATH": path}})
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_backend_matches_the_local_backend_byte_for_byte(local_ray, tmp_path):
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    gen(local, 6, workers=2, shard_size=2)
+    res = gen(remote, 6, workers=2, backend="ray", shard_size=2)
+    assert (res.generated, res.kept) == (6, 0)
+    assert tree_bytes(remote) == tree_bytes(local)
+    assert ray.is_initialized()  # the runner leaves a Ray instance it did not start alone
+    # Resume through Ray too: drop two scenes and the manifest, run again.
+    (remote / io.MANIFEST).unlink()
+    shutil.rmtree(remote / io.SCENES_DIR / "000001")
+    shutil.rmtree(remote / io.SCENES_DIR / "000004")
+    res = gen(remote, 6, workers=2, backend="ray")
+    assert (res.generated, res.kept) == (2, 4)
+    assert tree_bytes(remote) == tree_bytes(local)
+
+
+def test_an_error_in_a_ray_task_reaches_the_caller(local_ray, tmp_path):
+    with pytest.raises(ConfigError, match="planted failure"):
+        gen(tmp_path / "fail", 3, spec(FakeCfg(fail_on=1)), workers=2, backend="ray", shard_size=1)
