@@ -58,6 +58,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, dir=path.parent)
     try:
+        os.fchmod(fd, 0o644)  # mkstemp makes 0600 files; datasets are meant to be shared read-only
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

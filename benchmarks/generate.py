@@ -1,0 +1,134 @@
+"""Benchmark of `parceldata generate`: full generation against its render-only ceiling, and scaling.
+
+Prints, side by side in one run (issue 3, part 10):
+
+- scenes per second of full generation (``synth.scene.generate_scene`` plus writing the scene with
+  ``parceldata.io.write_scene``), default preset at 640x480, with pick labels off and on;
+- the ceiling for the same scenes: ``synth.scene.build_and_render`` (build the settled scene once and
+  render RGB, depth and segmentation once, nothing else);
+- their ratio (target: full generation at >= 40 % of the ceiling, i.e. at most 2.5x the render cost);
+- the speed-up of the runner (``synth.runner.generate_dataset``) from 1 to 2 workers (target >= 1.8),
+  and whether both runs wrote byte-identical files.
+
+Usage::
+
+    .venv/bin/python benchmarks/generate.py                 # ~2 minutes on 2 cores
+    .venv/bin/python benchmarks/generate.py --scenes 4 --speedup-scenes 4 --json bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run from a checkout without installing
+    sys.path.insert(0, str(ROOT))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="example:\n  python benchmarks/generate.py --scenes 6 --speedup-scenes 8")
+    p.add_argument("--scenes", type=int, default=6, help="scenes per single-process measurement (default 6)")
+    p.add_argument("--speedup-scenes", type=int, default=8,
+                   help="scenes per run of the 1- vs 2-worker comparison (default 8)")
+    p.add_argument("--preset", default="default")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2, help="worker count compared with 1 (default 2)")
+    p.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
+    return p
+
+
+def _time_full(cfg, seeds: list[int], out: Path) -> list[float]:
+    from parceldata import io
+    from synth.scene import generate_scene
+
+    times = []
+    for i, seed in enumerate(seeds):
+        t0 = time.perf_counter()
+        g = generate_scene(cfg, scene_id=f"{i:06d}", split="train", seed=seed)
+        io.write_scene(out, g.scene, g.arrays)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def _time_ceiling(cfg, seeds: list[int]) -> list[float]:
+    from synth.scene import build_and_render
+
+    return [build_and_render(cfg, seed=s)["total_s"] for s in seeds]
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def main(args: argparse.Namespace) -> dict:
+    from synth.config import config_to_dict, load_config
+    from synth.runner import RunSpec, generate_dataset
+    from synth.seeds import scene_seed
+
+    size = {"image.width": args.width, "image.height": args.height}
+    cfg_off = load_config(args.preset, overrides={**size, "pick.enabled": False})
+    cfg_on = load_config(args.preset, overrides={**size, "pick.enabled": True})
+    seeds = [scene_seed(args.seed, "train", i) for i in range(args.scenes)]
+    print(f"parceldata generate benchmark: preset {args.preset} at {args.width}x{args.height}, "
+          f"{args.scenes} scenes (seed {args.seed}), renderer {cfg_off.renderer}, {os.cpu_count()} CPUs, "
+          f"Python {platform.python_version()}", flush=True)
+    res: dict = {"preset": args.preset, "width": args.width, "height": args.height, "scenes": args.scenes,
+                 "seed": args.seed, "cpus": os.cpu_count()}
+    with tempfile.TemporaryDirectory(prefix="bench-generate-") as tmp:
+        tmp = Path(tmp)
+        ceiling = _time_ceiling(cfg_off, seeds)
+        off = _time_full(cfg_off, seeds, tmp / "off")
+        on = _time_full(cfg_on, seeds, tmp / "on")
+        rows = [("ceiling: build + render once", ceiling), ("full generation, pick labels off", off),
+                ("full generation, pick labels on", on)]
+        c_rate = len(ceiling) / sum(ceiling)
+        print(f"\n{'':34s} {'s/scene':>8s} {'scenes/s':>9s} {'ratio to ceiling':>17s} {'x render cost':>14s}")
+        for name, t in rows:
+            rate = len(t) / sum(t)
+            print(f"{name:34s} {sum(t) / len(t):8.3f} {rate:9.3f} {rate / c_rate:17.3f} {c_rate / rate:14.2f}")
+        res.update(ceiling_s=ceiling, full_off_s=off, full_on_s=on, ceiling_scenes_per_s=c_rate,
+                   full_off_scenes_per_s=len(off) / sum(off), full_on_scenes_per_s=len(on) / sum(on))
+        res["ratio_off"] = res["full_off_scenes_per_s"] / c_rate
+        res["ratio_on"] = res["full_on_scenes_per_s"] / c_rate
+        print(f"target: full generation >= 0.40 of the ceiling (<= 2.5x the render cost); "
+              f"measured {res['ratio_off']:.2f} (pick labels off), {res['ratio_on']:.2f} (on)", flush=True)
+
+        spec = RunSpec(cfg=cfg_off, config=config_to_dict(cfg_off), base_seed=args.seed,
+                       split_fractions=dict(cfg_off.splits), name="bench")
+        # Start the runner's fork server (it imports the generator once) before timing either run.
+        generate_dataset(tmp / "warm-up", spec, 1, workers=1, progress=False, log=lambda m: None)
+        walls = {}
+        for w in (1, args.workers):
+            t0 = time.perf_counter()
+            generate_dataset(tmp / f"w{w}", spec, args.speedup_scenes, workers=w, progress=False,
+                             log=lambda m: None)
+            walls[w] = time.perf_counter() - t0
+        same = _tree(tmp / "w1") == _tree(tmp / f"w{args.workers}")
+    n = args.speedup_scenes
+    print(f"\nrunner, pick labels off, {n} scenes (process per shard, wall clock including start-up):")
+    for w, t in walls.items():
+        print(f"  {w} worker(s): {t:7.2f} s  {n / t:6.3f} scenes/s")
+    speedup = walls[1] / walls[args.workers]
+    print(f"speed-up 1 -> {args.workers} workers: {speedup:.2f} (target >= 1.8); "
+          f"byte-identical outputs: {'yes' if same else 'NO'}")
+    print("for comparison: BlenderProc's docs give 1-4 s per image")
+    res.update(speedup_scenes=n, wall_s={str(k): v for k, v in walls.items()}, speedup=speedup,
+               byte_identical=same)
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
+if __name__ == "__main__":
+    main(build_parser().parse_args())
