@@ -367,6 +367,14 @@ def evaluate_coco_file(
     preds = predictions.read_predictions(
         pred_path, images=gt_images(gt), category_ids={int(c["id"]) for c in gt["categories"]}
     )
+    if iou_type == "segm":
+        for k, a in enumerate(gt["annotations"]):
+            if not a.get("segmentation"):
+                raise FormatError(
+                    "segm evaluation needs a 'segmentation' on every ground-truth annotation",
+                    file=gt_path,
+                    field=f"annotations[{k}].segmentation",
+                )
     res = EvalResult()
     detection_block(gt, preds, iou_type, score_threshold, res)
     if any(("grasp" in a or "keypoints" in a or "occlusion_degree" in a) for a in gt["annotations"]):
@@ -453,7 +461,7 @@ def combine_runs(results: list[EvalResult]) -> EvalResult:
             mean, std = grasp.mean_std(vals)
             out.metrics[k] = mean
             out.metrics[f"{k}_std"] = std
-        elif all(isinstance(v, dict) for v in vals):
+        elif all(isinstance(v, dict) for v in vals) and k.endswith("_per_class"):
             out.metrics[k] = {
                 c: (None if any(v.get(c) is None for v in vals) else grasp.mean_std([v[c] for v in vals])[0])
                 for c in vals[0]

@@ -88,6 +88,33 @@ def pick_stability_naive(
     return stable / n if n else None
 
 
+def pick_stability_batch(
+    before: np.ndarray,
+    after: np.ndarray,
+    others: np.ndarray,
+    present_after: np.ndarray,
+    iou_threshold: float = STABLE_IOU,
+) -> np.ndarray:
+    """:func:`pick_stability` for P picks at once, each with up to M other parcels (padded).
+
+    ``before`` and ``after`` are (P, M, 4) COCO boxes; ``others`` (P, M) bool marks the real other
+    parcels of each pick (False = padding); ``present_after`` (P, M) bool says whether that parcel was
+    seen after the pick (absent counts as moved). Returns (P,) shares, NaN for a pick with no other.
+    """
+    b = np.asarray(before, dtype=np.float64)
+    a = np.asarray(after, dtype=np.float64)
+    others = np.asarray(others, dtype=bool)
+    if b.shape != a.shape or b.ndim != 3 or b.shape[2] != 4 or others.shape != b.shape[:2]:
+        raise ValueError(
+            f"before {b.shape}, after {a.shape} must be (P, M, 4) and others {others.shape} (P, M)"
+        )
+    stable = paired_box_iou(b.reshape(-1, 4), a.reshape(-1, 4)).reshape(others.shape) >= iou_threshold
+    stable &= others & np.asarray(present_after, dtype=bool)
+    n = others.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, stable.sum(axis=1) / n, np.nan)
+
+
 def stability_summary(shares: Sequence[float | None]) -> dict[str, float | None]:
     """Aggregate per-pick shares as seed 001 Table 6: ``stability_map`` (their mean) and
     ``stable_pick_rate`` (share of picks that moved nothing); picks with no share are left out."""

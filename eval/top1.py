@@ -35,24 +35,36 @@ def graspable_truth(
     return (regions == REGION_PICKABLE) & np.isin(instances, ids)
 
 
-def largest_region(mask: np.ndarray) -> np.ndarray | None:
-    """(H, W) bool mask of the largest 8-connected component of ``mask``, or None if it is empty.
-
-    Ties in area go to the component whose first pixel comes first in row-major order (OpenCV labels
-    components in that order).
-    """
+def _largest_component(mask: np.ndarray) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """The largest 8-connected component of ``mask`` cropped to its bounding box, and the crop's
+    (row, col) offset; None if ``mask`` is empty. Ties in area go to the component whose first pixel
+    comes first in row-major order (OpenCV labels components in that order)."""
     m = np.asarray(mask, dtype=bool)
     if not m.any():
         return None
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    return lab == 1 + int(np.argmax(areas))
+    _, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    x, y = stats[k, cv2.CC_STAT_LEFT], stats[k, cv2.CC_STAT_TOP]
+    w, h = stats[k, cv2.CC_STAT_WIDTH], stats[k, cv2.CC_STAT_HEIGHT]
+    return lab[y : y + h, x : x + w] == k, (int(y), int(x))
+
+
+def largest_region(mask: np.ndarray) -> np.ndarray | None:
+    """(H, W) bool mask of the largest 8-connected component of ``mask``, or None if it is empty."""
+    found = _largest_component(mask)
+    if found is None:
+        return None
+    crop, (y, x) = found
+    out = np.zeros(np.shape(mask), dtype=bool)
+    out[y : y + crop.shape[0], x : x + crop.shape[1]] = crop
+    return out
 
 
 def region_centre(region: np.ndarray) -> tuple[int, int]:
     """(row, col) of the region pixel farthest from the region's border (L2 distance-transform maximum).
 
-    The image border counts as outside the region. The returned pixel always belongs to ``region``.
+    The image border counts as outside the region; ties go to the first pixel in row-major order.
+    The returned pixel always belongs to ``region``.
     """
     m = np.asarray(region, dtype=bool)
     if not m.any():
@@ -66,15 +78,18 @@ def region_centre(region: np.ndarray) -> tuple[int, int]:
 def top1_hit(pred_graspable: np.ndarray, gt_graspable: np.ndarray) -> bool | None:
     """One image: is the centre of the largest predicted graspable region graspable in the truth?
 
-    Both maps are (H, W) bool. ``None`` when nothing was predicted graspable (no proposal).
+    Both maps are (H, W) bool. ``None`` when nothing was predicted graspable (no proposal). The
+    distance transform runs on the region's bounding box only (padded by one pixel, so the result is
+    the same as on the whole image, where everything outside the box is background anyway).
     """
     if pred_graspable.shape != gt_graspable.shape:
         raise ValueError(f"prediction {pred_graspable.shape} and truth {gt_graspable.shape} differ in size")
-    region = largest_region(pred_graspable)
-    if region is None:
+    found = _largest_component(pred_graspable)
+    if found is None:
         return None
-    r, c = region_centre(region)
-    return bool(gt_graspable[r, c])
+    crop, (y, x) = found
+    r, c = region_centre(crop)
+    return bool(gt_graspable[y + r, x + c])
 
 
 def top1_precision(hits: list[bool | None]) -> float | None:

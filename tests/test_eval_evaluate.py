@@ -211,3 +211,36 @@ def test_pick_log_and_runs(toy, tmp_path):
     )
     m = json.loads(out.read_text())
     assert m["position_mae_px"] == pytest.approx(1.0) and m["position_mae_px_std"] == pytest.approx(2**0.5)
+
+
+def test_rle_parser_agrees_with_pycocotools_and_refuses_corrupt_counts():
+    from pycocotools import mask as mask_utils
+
+    from eval import predictions
+
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        h, w = int(rng.integers(1, 90)), int(rng.integers(1, 90))
+        m = rng.random((h, w)) < rng.uniform(0.05, 0.95)
+        if rng.random() < 0.3:
+            m[:] = rng.random() < 0.5  # empty and full masks too
+        rle = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
+        runs = predictions.rle_run_lengths(rle["counts"].decode())
+        assert int(runs.sum()) == h * w
+        flat = np.repeat(np.arange(len(runs)) % 2, runs).astype(bool)  # column-major, starts with zeros
+        np.testing.assert_array_equal(flat.reshape(w, h).T, m)
+    with pytest.raises(ValueError):
+        predictions.rle_run_lengths("ab~")
+    with pytest.raises(ValueError):
+        predictions.rle_run_lengths("0P")  # continuation bit on the last character
+
+
+def test_corrupt_segmentation_is_refused(toy, tmp_path, capsys):
+    root, gt = toy
+    preds = ev.gt_as_predictions(gt)
+    for counts, words in (("123", "sum to 6"), ("abc", "truncated")):  # runs 1, 2, 3 of a 160x120 image
+        preds[1]["segmentation"] = {"size": preds[1]["segmentation"]["size"], "counts": counts}
+        pred = write_json(tmp_path / "bad.json", preds)
+        assert main(["evaluate", "--data", str(root), "--pred", str(pred)]) == 1
+        err = capsys.readouterr().err
+        assert "prediction [1]" in err and "segmentation.counts" in err and words in err

@@ -89,3 +89,15 @@ def test_nme_normalised_by_face_diagonal():
     vis0 = np.array([[0, 2, 2, 2]])  # the off keypoint is unlabelled: skipped
     assert keypoints.keypoint_nme(pred, gt, vis0, np.array([diag])) == 0.0
     assert keypoints.keypoint_nme(pred, gt, np.zeros((1, 4)), np.array([diag])) is None
+
+
+def test_top1_on_the_cropped_component_equals_the_whole_image_rule():
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        pred = np.zeros((48, 64), bool)
+        for _ in range(4):
+            y, x = rng.integers(0, 44), rng.integers(0, 60)
+            pred[y : y + rng.integers(2, 20), x : x + rng.integers(2, 30)] = True
+        truth = rng.random(pred.shape) < 0.5
+        r, c = top1.region_centre(top1.largest_region(pred))
+        assert top1.top1_hit(pred, truth) == bool(truth[r, c])

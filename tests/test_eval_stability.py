@@ -77,3 +77,20 @@ def test_latency_protocol_with_a_fake_clock():
         and rep.input_size == (1, 3, 480, 640)
     )
     assert rep.to_dict()["input_size"] == [1, 3, 480, 640]
+
+
+def test_batched_stability_equals_per_pick():
+    rng = np.random.default_rng(2)
+    p, m = 50, 7
+    before = np.c_[rng.uniform(0, 600, (p * m, 2)), rng.uniform(10, 120, (p * m, 2))].reshape(p, m, 4)
+    after = before + rng.normal(0, 6, before.shape) * (rng.random((p, m, 1)) < 0.4)
+    others = rng.random((p, m)) < 0.85
+    others[0] = False  # a pick with no other parcel
+    present = rng.random((p, m)) < 0.9
+    got = stability.pick_stability_batch(before, after, others, present)
+    for i in range(p):
+        b = {j: before[i, j].tolist() for j in range(m) if others[i, j]}
+        b[99] = [0, 0, 1, 1]  # the picked parcel itself
+        a = {j: after[i, j].tolist() for j in range(m) if others[i, j] and present[i, j]}
+        want = stability.pick_stability(b, a, picked=99)
+        assert (np.isnan(got[i]) and want is None) or got[i] == pytest.approx(want)

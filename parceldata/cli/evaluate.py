@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "score predictions: COCO AP/AR, P/R/F1, PA/MIoU, TOP1, NME, grasp MAE, stability",
         EXAMPLE,
     )
-    src = p.add_mutually_exclusive_group(required=True)
+    src = p.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path, metavar="DIR", help="a ParcelData dataset (ground truth)")
     src.add_argument("--coco-gt", type=Path, metavar="GT.json", help="any COCO ground-truth file")
     p.add_argument(
@@ -48,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="folder of region predictions <image_id>.png (uint8 0/1/2); --data only",
     )
     p.add_argument(
-        "--picks", type=Path, metavar="LOG.json", help="pick log: stability and success rate; --data only"
+        "--picks", type=Path, metavar="LOG.json", help="pick log: stability and sorting success rate"
     )
     p.add_argument(
         "--latency", type=Path, metavar="LAT.json", help="latency record to carry into the metrics"
@@ -79,8 +79,6 @@ def _fmt(v: Any) -> str:
 
 def table(metrics: dict[str, Any]) -> str:
     """The metrics as a two-column text table (mean ± std where several runs were given)."""
-    import pandas as pd
-
     rows = []
     for k, v in metrics.items():
         if k.endswith("_std"):
@@ -94,9 +92,9 @@ def table(metrics: dict[str, Any]) -> str:
             rows.append((k if sub is None else f"{k}[{sub}]", s))
     if not rows:
         return "(no metric applies)"
-    df = pd.DataFrame(rows, columns=["metric", "value"])
-    return df.to_string(
-        index=False, justify="left", formatters={"metric": lambda s: f"{s:<28}", "value": lambda s: f"{s}"}
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(
+        [f"{'metric':<{width}}  value", f"{'-' * width}  -----"] + [f"{k:<{width}}  {v}" for k, v in rows]
     )
 
 
@@ -107,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.coco_gt is not None:
         if args.pred is None:
             raise ConfigError("--coco-gt needs --pred", field="--pred")
-        for flag in ("regions", "picks", "split"):
+        for flag in ("regions", "split"):
             if getattr(args, flag) is not None:
                 raise ConfigError(f"--{flag} needs --data (a ParcelData dataset)", field=f"--{flag}")
         runs = [
@@ -116,10 +114,14 @@ def run(args: argparse.Namespace) -> int:
             )
             for p in args.pred
         ]
-    else:
+        for r in runs:
+            if args.picks is not None:
+                ev.picks_block(args.picks, r)
+            if args.latency is not None:
+                ev.latency_block(args.latency, r)
+    elif args.data is not None:
         if args.pred is None and args.regions is None and args.picks is None:
             raise ConfigError("give at least one of --pred, --regions or --picks", field="--pred")
-        preds = args.pred or [None]
         runs = [
             ev.evaluate_dataset(
                 args.data,
@@ -132,11 +134,21 @@ def run(args: argparse.Namespace) -> int:
                 score_threshold=args.score_threshold,
                 progress=lambda it: progress(it, desc="regions", unit="img"),
             )
-            for p in preds
+            for p in (args.pred or [None])
         ]
-    if args.coco_gt is not None and args.latency is not None:
-        for r in runs:
-            ev.latency_block(args.latency, r)
+    else:  # a pick log or a latency record on its own needs no ground truth
+        if args.pred is not None or args.regions is not None:
+            raise ConfigError(
+                "predictions need ground truth: give --data DIR or --coco-gt GT.json", field="--data"
+            )
+        if args.picks is None and args.latency is None:
+            raise ConfigError("give --data DIR or --coco-gt GT.json (or a --picks log)", field="--data")
+        res0 = ev.EvalResult()
+        if args.picks is not None:
+            ev.picks_block(args.picks, res0)
+        if args.latency is not None:
+            ev.latency_block(args.latency, res0)
+        runs = [res0]
     res = ev.combine_runs(runs)
     print(table(res.metrics))
     for k, why in res.skipped.items():
