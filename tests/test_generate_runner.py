@@ -38,6 +38,7 @@ FRACTIONS = {"train": 0.6, "val": 0.2, "test": 0.2}
 @dataclass(frozen=True)
 class FakeCfg:
     n_boxes: int = 3
+    size: tuple[int, int] = (160, 120)
     fail_on: int = -1  # index whose scene raises ConfigError
     crash_on: int = -1  # index whose worker dies hard
 
@@ -58,7 +59,7 @@ def fake_scene(cfg, *, scene_id: str, split: str, seed: int) -> FakeGenerated:
         size, n = (cfg.image.width, cfg.image.height), cfg.parcels.count[0]
         fail_on = crash_on = -1
     else:
-        size, n, fail_on, crash_on = (160, 120), cfg.n_boxes, cfg.fail_on, cfg.crash_on
+        size, n, fail_on, crash_on = cfg.size, cfg.n_boxes, cfg.fail_on, cfg.crash_on
     if int(scene_id) == fail_on:
         raise ConfigError("planted failure", field="fake.fail_on")
     if int(scene_id) == crash_on:
@@ -316,3 +317,34 @@ def test_an_error_in_a_worker_reaches_the_caller_and_resume_finishes(reference, 
 def test_a_worker_that_dies_is_reported(tmp_path):
     with pytest.raises(RuntimeError, match="died with exit code 3"):
         gen(tmp_path / "crash", 4, spec(FakeCfg(crash_on=2)), workers=2, shard_size=1)
+
+
+_PEAK_RSS = """
+import resource, sys
+from pathlib import Path
+from test_generate_runner import FAKE, FRACTIONS, FakeCfg
+from synth.runner import RunSpec, generate_dataset
+
+if __name__ == "__main__":
+    n, out = int(sys.argv[1]), Path(sys.argv[2])
+    spec = RunSpec(cfg=FakeCfg(n_boxes=1, size=(32, 24)), config={"micro": True}, base_seed=0,
+                   split_fractions=FRACTIONS)
+    generate_dataset(out, spec, n, workers=2, scene_fn=FAKE, progress=False)
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)  # KiB on Linux
+"""
+
+
+@pytest.mark.slow
+def test_the_parent_does_not_grow_with_the_number_of_scenes(tmp_path):
+    """Peak memory of the runner's process for 150 vs 3000 scenes (workers are fresh per shard)."""
+    script = tmp_path / "peak.py"
+    script.write_text(_PEAK_RSS)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), str(ROOT)])}
+    peaks = {}
+    for n in (150, 3000):
+        r = subprocess.run([sys.executable, str(script), str(n), str(tmp_path / f"n{n}")], env=env,
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        peaks[n] = int(r.stdout.split()[-1])
+        assert len(io.finished_scene_ids(tmp_path / f"n{n}")) == n
+    assert peaks[3000] - peaks[150] < 16 * 1024, peaks  # < 16 MiB for 20x the scenes
