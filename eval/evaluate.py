@@ -259,6 +259,47 @@ def regions_block(pairs: Any, res: EvalResult) -> None:
         res.metrics["TOP1"] = t1
 
 
+def region_grasp_errors(
+    pred_regions: np.ndarray,
+    instances: np.ndarray,
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    parcels: Any,
+    rng: np.random.Generator,
+    *,
+    threshold_m: float = 0.005,
+    iterations: int = 200,
+    min_points: int = 30,
+) -> tuple[dict[str, list[float]], int]:
+    """Grasp errors of the region route (seed 001 section 2.3) for one image.
+
+    For every true parcel with a grasp point and normal, its region is the predicted pickable pixels
+    (class 1) inside its visible instance mask: the association is by the true instance, so the
+    errors measure the segmentation + RANSAC pose alone, not detection. ``depth_m`` (H, W) metres is
+    the sensor-like depth. Returns ``({"px": [...], "mm": [...], "rad": [...]}, n_without_pose)``;
+    a parcel whose region has fewer than ``min_points`` depth points counts as without pose.
+    """
+    out: dict[str, list[float]] = {"px": [], "mm": [], "rad": []}
+    failed = 0
+    pick = pred_regions == 1
+    for p in parcels:
+        g = p.grasp
+        if g is None or g.normal_cam is None or g.point_cam is None:
+            continue
+        region = pick & (instances == p.instance_id)
+        try:
+            pose = grasp.grasp_pose_from_region(
+                region, depth_m, K, rng, threshold_m=threshold_m, iterations=iterations, min_points=min_points
+            )
+        except ValueError:
+            failed += 1
+            continue
+        out["px"].append(float(np.hypot(pose.point_px[0] - g.point_px[0], pose.point_px[1] - g.point_px[1])))
+        out["mm"].append(float(grasp.position_errors_mm(pose.position_cam, np.asarray(g.point_cam))[0]))
+        out["rad"].append(float(grasp.normal_angle_errors_rad(pose.normal_cam, np.asarray(g.normal_cam))[0]))
+    return out, failed
+
+
 # ----------------------------------------------------------------------------- pick logs ------
 
 
@@ -392,9 +433,15 @@ def evaluate_dataset(
     split: str | None = None,
     iou_type: str = "bbox",
     score_threshold: float = 0.5,
+    ransac_seed: int | None = None,
     progress: Callable[[Any], Any] = lambda it: it,
 ) -> EvalResult:
-    """Score predictions against a ParcelData dataset (or one split) with every metric that applies."""
+    """Score predictions against a ParcelData dataset (or one split) with every metric that applies.
+
+    With ``ransac_seed`` set, the region predictions are also turned into grasp poses the way seed 001
+    does (RANSAC on the predicted pickable pixels and the sensor depth, :func:`region_grasp_errors`)
+    and scored against the true grasps: the MS-ST row of seed 001 Table 5.
+    """
     from parceldata.exporters.coco import build_coco
 
     ds = io.Dataset(data_dir)
@@ -423,19 +470,44 @@ def evaluate_dataset(
         res.skipped["AP..ARl, NME, grasp, occlusion"] = "no --pred file given"
     if regions_dir is not None:
         paths = predictions.region_prediction_paths(regions_dir, images)
+        rng = np.random.default_rng(ransac_seed) if ransac_seed is not None else None
+        errs: dict[str, list[float]] = {"px": [], "mm": [], "rad": []}
+        no_pose = [0]
+        need = ("regions", "instances", "depth") if rng is not None else ("regions", "instances")
 
         def triples() -> Any:
             for image_id in progress(sorted(images)):
                 w, h = images[image_id]
                 scene = ds.scene(scene_of[image_id])
-                arr = ds.arrays(scene, need=("regions", "instances"))
+                arr = ds.arrays(scene, need=need)
                 pred = predictions.read_region_prediction(paths[image_id], w, h)
                 gt_grasp = top1.graspable_truth(
                     arr.regions, arr.instances, [p.instance_id for p in scene.parcels if p.pickable]
                 )
+                if rng is not None and arr.depth is not None:
+                    e, n_fail = region_grasp_errors(
+                        pred,
+                        arr.instances,
+                        camera.depth_png_to_metres(arr.depth, scene.camera.depth_scale),
+                        np.asarray(scene.camera.K),
+                        scene.parcels,
+                        rng,
+                    )
+                    for k in errs:
+                        errs[k].extend(e[k])
+                    no_pose[0] += n_fail
                 yield arr.regions, pred, gt_grasp
 
         regions_block(triples(), res)
+        if rng is not None:
+            res.counts["ransac_parcels"] = len(errs["px"])
+            res.counts["ransac_no_pose"] = no_pose[0]
+            if errs["px"]:
+                res.metrics["ransac_position_mae_px"] = grasp.mae(np.array(errs["px"]))
+                res.metrics["ransac_position_mae_mm"] = grasp.mae(np.array(errs["mm"]))
+                res.metrics["ransac_pose_mae_deg"] = math.degrees(grasp.mae(np.array(errs["rad"])))
+            else:
+                res.skipped["ransac_*"] = "no parcel with a true grasp, a predicted pickable region and depth"
     else:
         res.skipped["PA, MIoU, TOP1"] = "no --regions folder given"
     if picks_path is not None:

@@ -244,3 +244,18 @@ def test_corrupt_segmentation_is_refused(toy, tmp_path, capsys):
         assert main(["evaluate", "--data", str(root), "--pred", str(pred)]) == 1
         err = capsys.readouterr().err
         assert "prediction [1]" in err and "segmentation.counts" in err and words in err
+
+
+def test_ransac_grasp_from_true_regions_recovers_the_true_normals(toy, tmp_path):
+    root, gt = toy
+    regions = gt_regions(root, gt, tmp_path / "regions")
+    a = ev.evaluate_dataset(root, regions_dir=regions, ransac_seed=0)
+    b = ev.evaluate_dataset(root, regions_dir=regions, ransac_seed=0)
+    assert a.metrics == b.metrics  # seeded
+    n_grasps = sum(1 for x in gt["annotations"] if x["grasp"] and x["grasp"]["normal_cam"])
+    assert a.counts["ransac_parcels"] + a.counts["ransac_no_pose"] == n_grasps
+    assert a.counts["ransac_parcels"] >= n_grasps - 2
+    # sensor depth has sigma = 2 mm noise and 1 % holes: the planes come back within a degree
+    assert a.metrics["ransac_pose_mae_deg"] < 1.0
+    # the inlier centre lies on the face, a few pixels from the labelled sorting position
+    assert a.metrics["ransac_position_mae_px"] < 6.0

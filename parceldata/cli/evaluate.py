@@ -63,6 +63,13 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=0.5,
         help="operating point for precision/recall/F1 and the matched-pair metrics (default 0.5)",
     )
+    p.add_argument(
+        "--ransac-grasp",
+        action="store_true",
+        help="also fit RANSAC sorting planes on the predicted pickable regions and the sensor depth and "
+        "score them against the true grasps (seed 001 Table 5, MS-ST); --data with --regions",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the RANSAC draws (default 0)")
     p.add_argument("--out", type=Path, metavar="FILE", help="write the metrics JSON here")
     return p
 
@@ -120,6 +127,10 @@ def run(args: argparse.Namespace) -> int:
             if args.latency is not None:
                 ev.latency_block(args.latency, r)
     elif args.data is not None:
+        if args.ransac_grasp and args.regions is None:
+            raise ConfigError(
+                "--ransac-grasp needs --regions (the predicted pickable regions)", field="--regions"
+            )
         if args.pred is None and args.regions is None and args.picks is None:
             raise ConfigError("give at least one of --pred, --regions or --picks", field="--pred")
         runs = [
@@ -132,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
                 split=args.split,
                 iou_type=args.iou_type,
                 score_threshold=args.score_threshold,
+                ransac_seed=args.seed if args.ransac_grasp else None,
                 progress=lambda it: progress(it, desc="regions", unit="img"),
             )
             for p in (args.pred or [None])
