@@ -1,17 +1,29 @@
-"""`parceldata merge` (being built in issue 5)."""
+"""`parceldata merge`: merge datasets into a new one, re-indexing scene ids."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from parceldata.cli._common import add_command, not_available
+from parceldata.cli._common import add_command
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "merge", "not available yet (issue 5)", "parceldata merge --help")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    p = add_command(sub, "merge", "merge datasets into a new one (scene ids re-indexed, splits kept)",
+                    "parceldata merge data/synth data/real --out data/mixed")
+    p.add_argument("dirs", nargs="+", type=Path, help="two or more ParcelData dataset folders")
+    p.add_argument("--out", required=True, type=Path, help="new output dataset folder")
+    p.add_argument("--allow-category-mismatch", action="store_true",
+                   help="merge even if the category lists differ (categories matched by name)")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_available("merge", "issue 5")
+    from parceldata.errors import ParcelDataError
+    from parceldata.housekeeping import merge_datasets
+
+    if len(args.dirs) < 2:
+        raise ParcelDataError("merge needs at least two datasets", field="dirs")
+    s = merge_datasets(args.dirs, args.out, allow_category_mismatch=args.allow_category_mismatch)
+    print(f"merged {s['sources']} datasets into {args.out}: {s['scenes']} scenes, {s['parcels']} parcels")
+    return 0
