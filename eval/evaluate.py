@@ -58,7 +58,7 @@ def _check_gt(gt: Any, file: str | Path) -> dict[str, Any]:
                     f"images[{k}] needs an integer '{key}'", file=file, field=f"images[{k}].{key}"
                 )
     for k, a in enumerate(gt["annotations"]):
-        for key in ("image_id", "category_id", "bbox", "area"):
+        for key in ("image_id", "category_id", "bbox", "area", "iscrowd"):
             if not isinstance(a, dict) or key not in a:
                 raise FormatError(
                     f"annotations[{k}] needs '{key}'", file=file, field=f"annotations[{k}].{key}"
@@ -86,8 +86,9 @@ def gt_as_predictions(gt: dict[str, Any]) -> list[dict[str, Any]]:
             "category_id": a["category_id"],
             "score": 1.0,
             "bbox": list(a["bbox"]),
-            "segmentation": dict(a["segmentation"]),
         }
+        if isinstance(a.get("segmentation"), dict):  # RLE (ParcelData's export); polygons are left out
+            r["segmentation"] = dict(a["segmentation"])
         if a.get("num_keypoints"):
             r["keypoints"] = list(a["keypoints"])
         g = a.get("grasp")
@@ -445,15 +446,22 @@ def evaluate_dataset(
     from parceldata.exporters.coco import build_coco
 
     ds = io.Dataset(data_dir)
-    gt = build_coco(ds, split)
+    gt_all = build_coco(ds)
+    gt = build_coco(ds, split) if split else gt_all
     images = gt_images(gt)
     scene_of = {int(i["id"]): i["scene_id"] for i in gt["images"]}
     res = EvalResult()
     res.counts["images"] = len(images)
     if pred_path is not None:
+        # Checked against every image of the dataset, then narrowed to the split: predictions for
+        # images of other splits are not errors, they are simply not this split's.
         preds = predictions.read_predictions(
-            pred_path, images=images, category_ids={int(c["id"]) for c in gt["categories"]}
+            pred_path, images=gt_images(gt_all), category_ids={int(c["id"]) for c in gt["categories"]}
         )
+        if split:
+            n_all = len(preds)
+            preds = [p for p in preds if p["image_id"] in images]
+            res.counts["predictions_outside_split"] = n_all - len(preds)
         detection_block(gt, preds, iou_type, score_threshold, res)
 
         @functools.lru_cache(maxsize=4)  # pairs come grouped by image; keep a few depth maps, not all
@@ -469,7 +477,7 @@ def evaluate_dataset(
     else:
         res.skipped["AP..ARl, NME, grasp, occlusion"] = "no --pred file given"
     if regions_dir is not None:
-        paths = predictions.region_prediction_paths(regions_dir, images)
+        paths = predictions.region_prediction_paths(regions_dir, images, known_ids=set(gt_images(gt_all)))
         rng = np.random.default_rng(ransac_seed) if ransac_seed is not None else None
         errs: dict[str, list[float]] = {"px": [], "mm": [], "rad": []}
         no_pose = [0]

@@ -253,17 +253,22 @@ def read_predictions(
 _PNG_NAME = re.compile(r"^(\d+)\.png$")
 
 
-def region_prediction_paths(folder: str | Path, images: dict[int, tuple[int, int]]) -> dict[int, Path]:
-    """Map every image id to ``folder/<image_id>.png``, checking the folder first.
+def region_prediction_paths(
+    folder: str | Path, images: dict[int, tuple[int, int]], known_ids: set[int] | None = None
+) -> dict[int, Path]:
+    """Map every image id of ``images`` to ``folder/<image_id>.png``, checking the folder first.
 
-    Raises FormatError for a missing folder or file, or a PNG that names no known image id.
+    Raises FormatError for a missing folder or file, or a PNG that names no id in ``known_ids``
+    (default: the ids of ``images``; a split's evaluation passes the whole dataset's ids, so that
+    PNGs of the other splits are ignored rather than refused).
     """
     folder = Path(folder)
+    known = set(images) if known_ids is None else set(known_ids) | set(images)
     if not folder.is_dir():
         raise FormatError("region predictions folder does not exist", file=folder)
     for p in sorted(folder.iterdir()):
         m = _PNG_NAME.match(p.name)
-        if p.suffix.lower() == ".png" and (m is None or int(m.group(1)) not in images):
+        if p.suffix.lower() == ".png" and (m is None or int(m.group(1)) not in known):
             raise FormatError(
                 f"{p.name} does not name a known image id",
                 file=p,

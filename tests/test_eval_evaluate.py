@@ -259,3 +259,14 @@ def test_ransac_grasp_from_true_regions_recovers_the_true_normals(toy, tmp_path)
     assert a.metrics["ransac_pose_mae_deg"] < 1.0
     # the inlier centre lies on the face, a few pixels from the labelled sorting position
     assert a.metrics["ransac_position_mae_px"] < 6.0
+
+
+def test_split_evaluation_ignores_the_other_splits(toy, tmp_path):
+    root, gt = toy
+    preds = ev.gt_as_predictions(gt)
+    regions = gt_regions(root, gt, tmp_path / "regions")
+    res = ev.evaluate_dataset(root, write_json(tmp_path / "p.json", preds), regions_dir=regions, split="val")
+    val_ids = {i["id"] for i in build_coco(io.Dataset(root), "val")["images"]}
+    assert res.counts["images"] == len(val_ids) == 1
+    assert res.counts["predictions_outside_split"] == sum(p["image_id"] not in val_ids for p in preds) > 0
+    assert res.metrics["AP"] == pytest.approx(1.0) and res.counts["region_images"] == 1
