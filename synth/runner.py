@@ -540,10 +540,13 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
 
                 stream = run_ray(out, spec, shards(), workers=workers, address=address, scene_fn=scene_fn)
             bar = _bar(todo, progress)
+            lines = _Lines(todo, log) if progress is None and bar.disable else None
             try:
                 for s in stream:
                     totals.add(s)
                     bar.update(1)
+                    if lines is not None:
+                        lines.update()
             finally:
                 bar.close()
         manifest = build_manifest(spec, splits, totals)
@@ -563,3 +566,29 @@ def _bar(total: int, progress: bool | None) -> Any:
     disable = (not sys.stderr.isatty()) if progress is None else not progress
     return tqdm(total=total, desc="generate", unit="scene", disable=disable, dynamic_ncols=True,
                 file=sys.stderr, smoothing=0.1)
+
+
+class _Lines:
+    """Progress as a log line every ``every_s`` seconds, for runs whose stderr is a file, not a terminal."""
+
+    def __init__(self, total: int, log: Callable[[str], None], every_s: float = 30.0) -> None:
+        self.total, self.log, self.every_s = total, log, every_s
+        self.done = 0
+        self.t0 = self.last = time.monotonic()
+
+    def update(self) -> None:
+        self.done += 1
+        now = time.monotonic()
+        if now - self.last < self.every_s and self.done < self.total:
+            return
+        self.last = now
+        rate = self.done / max(now - self.t0, 1e-9)
+        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
+        self.log(f"generate: {self.done}/{self.total} scenes, {rate:.2f} scenes/s, ETA {_hms(eta)}")
+
+
+def _hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    s = int(round(seconds))
+    return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}"

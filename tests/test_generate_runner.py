@@ -214,36 +214,45 @@ def _scenes_done(out: Path) -> int:
     return len(io.finished_scene_ids(out))
 
 
-def test_kill_minus_9_then_the_same_command_gives_the_same_bytes(tmp_path):
-    """Spawn the CLI, SIGKILL it mid-run, start it again: the result equals an uninterrupted run."""
-    cmd = [str(ROOT / ".venv" / "bin" / "parceldata"), "generate", "--scenes", "16", "--seed", "3",
-           "--preset", "tiny", "--workers", "2", "--shard-size", "2", "--scene-fn", FAKE]
+def kill_and_resume(tmp_path: Path, n: int, kill_after: int, extra: list[str], delay: str = "0") -> None:
+    """Spawn the CLI, SIGKILL it once ``kill_after`` scenes are done, start it again with the same
+    command: the result must equal an uninterrupted run, byte for byte."""
+    cmd = [str(ROOT / ".venv" / "bin" / "parceldata"), "generate", "--scenes", str(n), "--seed", "3",
+           "--preset", "tiny", "--workers", "2", *extra]
     if not Path(cmd[0]).exists():
         cmd[:1] = [sys.executable, "-m", "parceldata"]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), str(ROOT)])}
     ref, out = tmp_path / "ref", tmp_path / "killed"
-    done = subprocess.run(cmd + ["--out", str(ref)], env=env, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(cmd + ["--out", str(ref)], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert "scenes: 16" in done.stdout
-    slow = {**env, "PARCELDATA_FAKE_DELAY": "0.15"}
-    proc = subprocess.Popen(cmd + ["--out", str(out)], env=slow, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 60
-    while _scenes_done(out) < 5 and time.monotonic() < deadline and proc.poll() is None:
+    assert f"scenes: {n}" in done.stdout
+    proc = subprocess.Popen(cmd + ["--out", str(out)], env={**env, "PARCELDATA_FAKE_DELAY": delay},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while _scenes_done(out) < kill_after and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
     assert proc.poll() is None, "the run finished before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    time.sleep(0.3)  # the workers die with their fork server (PR_SET_PDEATHSIG)
+    time.sleep(0.3)
     killed_at = _scenes_done(out)
-    assert 5 <= killed_at < 16
+    assert kill_after <= killed_at < n
     assert not (out / io.MANIFEST).exists() and (out / runner.STATE_FILE).exists()
     time.sleep(0.5)
     assert _scenes_done(out) == killed_at, "a worker of the killed run kept writing"
-    again = subprocess.run(cmd + ["--out", str(out)], env=env, capture_output=True, text=True, timeout=120)
+    again = subprocess.run(cmd + ["--out", str(out)], env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     assert f"kept from an earlier run: {killed_at}" in again.stdout
     assert tree_bytes(out) == tree_bytes(ref)
+
+
+def test_kill_minus_9_then_the_same_command_gives_the_same_bytes(tmp_path):
+    kill_and_resume(tmp_path, 16, 5, ["--shard-size", "2", "--scene-fn", FAKE], delay="0.15")
+
+
+@pytest.mark.slow
+def test_kill_minus_9_resume_with_the_pybullet_generator(tmp_path):
+    kill_and_resume(tmp_path, 6, 2, ["--shard-size", "1"])
 
 
 # ------------------------------------------------------------------------------ refusals ---
