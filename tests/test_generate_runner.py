@@ -357,3 +357,18 @@ def test_the_parent_does_not_grow_with_the_number_of_scenes(tmp_path):
         peaks[n] = int(r.stdout.split()[-1])
         assert len(io.finished_scene_ids(tmp_path / f"n{n}")) == n
     assert peaks[3000] - peaks[150] < 16 * 1024, peaks  # < 16 MiB for 20x the scenes
+
+
+def test_a_folder_another_run_is_writing_is_refused(tmp_path):
+    import fcntl
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # what a running generate holds
+        with pytest.raises(ParcelDataError, match="another `parceldata generate` is writing"):
+            gen(out, 2)
+    finally:
+        os.close(fd)
+    assert gen(out, 2).generated == 2
