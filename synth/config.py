@@ -86,8 +86,9 @@ class LayoutConfig:
 @dataclass(frozen=True)
 class PhysicsConfig:
     timestep_s: float = 1.0 / 240.0
-    solver_iterations: int = 50
+    solver_iterations: int = 20
     max_settle_steps: int = 1500  # step cap of drop-and-settle
+    drop_interval_steps: int = 150  # at most this many steps between releasing one dropped parcel and the next
     check_every: int = 20  # steps between rest checks
     rest_linear_mps: float = 0.01  # every body below this speed ...
     rest_angular_rps: float = 0.15  # ... and this angular speed counts as at rest
@@ -355,6 +356,7 @@ def _check(cfg: GeneratorConfig, source: str) -> None:
     need(ph.max_settle_steps >= ph.check_every >= 1, "physics.max_settle_steps",
          "must be >= physics.check_every >= 1")
     need(ph.max_attempts >= 1, "physics.max_attempts", "must be >= 1")
+    need(ph.drop_interval_steps >= 0, "physics.drop_interval_steps", "must be >= 0")
     need(ph.solver_iterations >= 1, "physics.solver_iterations", "must be >= 1")
     need(ph.rest_checks >= 1, "physics.rest_checks", "must be >= 1")
     need(cfg.sensor.quantization in ("disparity", "mm"), "sensor.quantization",

@@ -31,8 +31,9 @@ layout:
   drop_height_m: [0.05, 0.12]
 physics:
   timestep_s: 0.004166666666666667
-  solver_iterations: 50
+  solver_iterations: 20
   max_settle_steps: 1500
+  drop_interval_steps: 150
   check_every: 20
   rest_linear_mps: 0.01
   rest_angular_rps: 0.15

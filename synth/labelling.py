@@ -1,0 +1,178 @@
+"""Ground-truth labels of a settled, rendered scene -> :class:`parceldata.schema.Parcel` records.
+
+Inputs are the simulator's ground truth: the instance ids the renderer saw, the clean metric depth,
+every parcel's pose and mesh, the camera, and the contact-derived supports. The label rules are
+those of ``parceldata.labels`` (shared with the importers); ``.notes/synth.md`` writes them out.
+
+Amodal masks come from exact projection: every mesh triangle is projected through the pinhole
+camera and rasterised with the pixel-centre rule (:func:`rasterize_triangles`). That is exact for
+a pinhole camera and costs well under a millisecond per parcel, where a per-parcel render would
+cost a full render each. The renderer and this rasteriser can disagree on pixels whose centre lies
+on a triangle edge, so the visible mask (from the renderer) is added to the amodal mask to keep
+visible within amodal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from parceldata import camera, labels, masks
+from parceldata.labels import PickRule
+from parceldata.schema import Keypoint, Parcel, SortingFace
+from synth import assets
+from synth.spec import SceneSpec
+
+
+@dataclass(frozen=True)
+class FaceInfo:
+    """What the pick check needs about each parcel's sorting face."""
+
+    region: int
+    normal_world: np.ndarray  # (3,)
+
+
+def rasterize_triangles(uv: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(T, 3, 2) pixel-space triangles -> (H, W) bool mask of pixels whose centre lies inside one.
+
+    Pixel (r, c) has its centre at (u, v) = (c, r). Each triangle is cut by the rows through pixel
+    centres; each cut gives a span of columns, and the spans are summed into a difference array
+    (vectorised over all triangles at once; written here because OpenCV's polygon fill marks every
+    pixel an edge touches, not only those whose centre is inside).
+    """
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 3, 2)
+    mask = np.zeros((height, width), bool)
+    if len(uv) == 0:
+        return mask
+    vmin = np.ceil(uv[:, :, 1].min(axis=1) - 1e-9)
+    vmax = np.floor(uv[:, :, 1].max(axis=1) + 1e-9)
+    r0 = np.clip(vmin, 0, height - 1).astype(np.int64)
+    r1 = np.clip(vmax, 0, height - 1).astype(np.int64)
+    ok = (vmax >= 0) & (vmin <= height - 1) & (r1 >= r0)
+    tri_idx = np.flatnonzero(ok)
+    if tri_idx.size == 0:
+        return mask
+    counts = r1[tri_idx] - r0[tri_idx] + 1
+    t = np.repeat(tri_idx, counts)
+    rows = np.repeat(r0[tri_idx], counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+    y = rows.astype(np.float64)
+    lo = np.full(len(t), np.inf)
+    hi = np.full(len(t), -np.inf)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        pa, pb = uv[t, a], uv[t, b]
+        dv = pb[:, 1] - pa[:, 1]
+        ymin, ymax = np.minimum(pa[:, 1], pb[:, 1]), np.maximum(pa[:, 1], pb[:, 1])
+        cross = (y >= ymin - 1e-9) & (y <= ymax + 1e-9)
+        flat = np.abs(dv) < 1e-12
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = np.where(flat, pa[:, 0], pa[:, 0] + (y - pa[:, 1]) * (pb[:, 0] - pa[:, 0]) / np.where(flat, 1, dv))
+        lo = np.where(cross, np.minimum(lo, x), lo)
+        hi = np.where(cross, np.maximum(hi, x), hi)
+        lo = np.where(cross & flat, np.minimum(lo, np.minimum(pa[:, 0], pb[:, 0])), lo)
+        hi = np.where(cross & flat, np.maximum(hi, np.maximum(pa[:, 0], pb[:, 0])), hi)
+    c0 = np.clip(np.ceil(lo - 1e-9), 0, width).astype(np.int64)
+    c1 = np.clip(np.floor(hi + 1e-9), -1, width - 1).astype(np.int64)
+    keep = np.isfinite(lo) & (c1 >= c0)
+    diff = np.zeros((height, width + 1), np.int32)
+    np.add.at(diff, (rows[keep], c0[keep]), 1)
+    np.add.at(diff, (rows[keep], c1[keep] + 1), -1)
+    return np.cumsum(diff[:, :width], axis=1) > 0
+
+
+def sorting_face_region(geo: assets.ParcelGeometry, T_world_parcel: np.ndarray) -> int:
+    """The face region whose outward normal points most upward in the world (DESIGN "Sorting face").
+
+    For a box, one of its 6 faces; for a soft parcel, the one of its two sheets that faces up.
+    """
+    R = np.asarray(T_world_parcel)[:3, :3]
+    ups = [float((R @ geo.outward_normal(r))[2]) for r in geo.regions]
+    return geo.regions[int(np.argmax(ups))]
+
+
+def label_parcels(spec: SceneSpec, poses: dict[int, np.ndarray], instances: np.ndarray, depth_clean_m: np.ndarray,
+                  supports: dict[int, tuple[int, ...]], rule: PickRule
+                  ) -> tuple[list[Parcel], np.ndarray, dict[int, FaceInfo]]:
+    """Labels for every parcel of ``spec`` (visible or not), the regions map, and face info.
+
+    ``instances`` (H, W) uint16 from the renderer; ``depth_clean_m`` (H, W) metres, 0 = no hit;
+    ``poses`` instance id -> 4x4 T_world_parcel. Parcels follow ``spec.parcels`` order.
+    """
+    cam_spec = spec.camera
+    H, W = cam_spec.height, cam_spec.width
+    K = np.asarray(cam_spec.K)
+    T_world_cam = np.asarray(cam_spec.T_world_cam)
+    T_cam_world = camera.invert(T_world_cam)
+    parcels: list[Parcel] = []
+    faces_visible: dict[int, np.ndarray] = {}
+    info: dict[int, FaceInfo] = {}
+    for ps in spec.parcels:
+        iid = ps.instance_id
+        geo = assets.geometry(ps.shape)
+        T = poses[iid]
+        T_cp = T_cam_world @ T
+        visible = instances == iid
+        amodal = rasterize_triangles(_project_tris(geo.all_triangles(), T_cp, K), H, W) | visible
+        region = sorting_face_region(geo, T)
+        n_local = geo.outward_normal(region)
+        normal_world = T[:3, :3] @ n_local
+        normal_cam = T_cp[:3, :3] @ n_local
+        complete = rasterize_triangles(_project_tris(geo.face_triangles(region), T_cp, K), H, W)
+        rect_local, long_local = geo.face_rectangle(region)
+        centre_cam = camera.transform(T_cp, rect_local.mean(axis=0)[None])[0]
+        front = float(normal_cam @ centre_cam) < 0  # the face turns towards the camera
+        face_vis = (visible & complete) if front else np.zeros_like(visible)
+        occ = labels.occlusion_degree(face_vis, complete)
+        # Keypoints: corners of the central picking rectangle, projected and ordered P1..P4.
+        pick_cam = camera.transform(T_cp, geo.picking_rectangle(region, rule.picking_rect_scale))
+        kp_uv = labels.order_corners(camera.project(pick_cam, K))
+        keypoints = _keypoints(kp_uv, face_vis)
+        grasp, pickable = None, False
+        if face_vis.any():
+            preferred = labels.diagonal_intersection(kp_uv)
+            radius = labels.cup_radius_px(K, float(centre_cam[2]), rule.cup_diameter_m)
+            px, clearance = labels.choose_grasp_pixel(face_vis, preferred, radius)
+            long_cam = T_cp[:3, :3] @ long_local
+            grasp = labels.grasp_from_face(px, depth_clean_m, K, normal_cam, long_cam)
+            tilt = labels.face_tilt_deg(normal_cam, T_world_cam)
+            pickable = labels.is_pickable(rule, occ, clearance, radius, tilt)
+        faces_visible[iid] = face_vis
+        info[iid] = FaceInfo(region=region, normal_world=normal_world)
+        parcels.append(Parcel(
+            instance_id=iid, category=ps.category, bbox=masks.bbox_of_mask(visible), area=int(visible.sum()),
+            visible_mask=masks.encode(visible), amodal_mask=masks.encode(amodal),
+            sorting_face=SortingFace(visible=masks.encode(face_vis), complete=masks.encode(complete),
+                                     normal_cam=_unit(normal_cam), normal_world=_unit(normal_world),
+                                     source="simulation"),
+            occlusion_degree=float(occ), pickable=bool(pickable), keypoints=keypoints, grasp=grasp,
+            size_m=tuple(float(x) for x in geo.size_m), pose_world=_mat(T), support=supports.get(iid, ())))
+    regions = labels.regions_map(instances, faces_visible)
+    return parcels, regions, info
+
+
+def _project_tris(tris_local: np.ndarray, T_cam_parcel: np.ndarray, K: np.ndarray) -> np.ndarray:
+    pts = camera.transform(T_cam_parcel, tris_local.reshape(-1, 3))
+    pts[:, 2] = np.maximum(pts[:, 2], 1e-4)  # the camera is far above the stack; guard the division
+    return camera.project(pts, K).reshape(-1, 3, 2)
+
+
+def _keypoints(uv: np.ndarray, face_visible: np.ndarray) -> tuple[Keypoint, Keypoint, Keypoint, Keypoint]:
+    """Visibility 2 when the keypoint's pixel is on the visible sorting face, 1 when it is inside the
+    image but hidden, 0 (not labelled, coordinates kept) when it projects outside the image."""
+    h, w = face_visible.shape
+    kps = labels.keypoints_from_px(uv, face_visible)
+    out = []
+    for kp in kps:
+        inside = -0.5 <= kp.u <= w - 0.5 and -0.5 <= kp.v <= h - 0.5
+        out.append(kp if inside else Keypoint(u=kp.u, v=kp.v, visibility=0))
+    return tuple(out)  # type: ignore[return-value]
+
+
+def _unit(v: np.ndarray) -> tuple[float, float, float]:
+    v = np.asarray(v, dtype=np.float64)
+    v = v / np.linalg.norm(v)
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _mat(T: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(x) for x in row) for row in np.asarray(T))

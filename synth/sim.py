@@ -1,0 +1,352 @@
+"""The PyBullet adapter: build a :class:`synth.spec.SceneSpec`, drop and settle it, check it,
+read poses and contacts, and render RGB, metric depth and instance ids.
+
+Each :class:`Simulator` owns one ``DIRECT`` client (no GUI, no shared state) and disconnects it on
+``close``. Rendering uses ``ER_TINY_RENDERER`` (software, headless on CPU) or, when asked, the EGL
+plugin with ``ER_BULLET_HARDWARE_OPENGL``. The segmentation buffer stays int32 and is decoded into
+object and link ids (never cast to uint8). ``deterministicOverlappingPairs`` is on so that the
+same commands give the same simulation in any process.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pybullet as p
+
+from parceldata.errors import ConfigError
+from synth import assets
+from synth.config import PhysicsConfig
+from synth.spec import CameraSpec, LightSpec, ParcelSpec, SceneSpec
+
+GRAVITY = -9.81
+FLOOR_RGB = (0.55, 0.55, 0.52)
+
+
+@dataclass(frozen=True)
+class Render:
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth_m: np.ndarray  # (H, W) float64 metres along the optical axis, 0 where nothing was hit
+    instances: np.ndarray  # (H, W) uint16: parcel instance id, 0 for background and support
+    object_ids: np.ndarray  # (H, W) int32 decoded PyBullet body ids, -1 = nothing
+    link_ids: np.ndarray  # (H, W) int32 decoded link indices (-1 = base)
+
+
+@dataclass(frozen=True)
+class SettleResult:
+    steps: int
+    at_rest: bool
+
+
+def opengl_matrices(cam: CameraSpec) -> tuple[list[float], list[float]]:
+    """PyBullet view and projection matrices (column-major) for an OpenCV camera.
+
+    ``ER_TINY_RENDERER`` samples its pixel (r, c) at the viewport point that a plain OpenGL
+    projection puts at (u, v) = (c - 1/2, r + 1/2) (measured: with the principal point shifted by
+    (-1/2, +1/2) here, the rendered mask of a box equals its exactly projected triangles,
+    tests/test_synth_sim.py). The shift makes pixel (r, c) show the ray through (u, v) = (c, r),
+    the convention of ``parceldata.camera``.
+    """
+    K = np.asarray(cam.K)
+    W, H, n, f = cam.width, cam.height, cam.near_m, cam.far_m
+    cx, cy = K[0, 2] - 0.5, K[1, 2] + 0.5
+    T_world_gl = np.asarray(cam.T_world_cam) @ np.diag([1.0, -1.0, -1.0, 1.0])
+    view = np.linalg.inv(T_world_gl)
+    P = np.zeros((4, 4))
+    P[0, 0] = 2 * K[0, 0] / W
+    P[0, 2] = 1 - (2 * cx + 1) / W
+    P[1, 1] = 2 * K[1, 1] / H
+    P[1, 2] = (2 * cy + 1) / H - 1
+    P[2, 2] = -(f + n) / (f - n)
+    P[2, 3] = -2 * f * n / (f - n)
+    P[3, 2] = -1.0
+    return view.T.ravel().tolist(), P.T.ravel().tolist()
+
+
+def decode_segmentation(seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """int32 buffer of ``ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX`` -> (object ids, link ids).
+
+    PyBullet stores ``object + ((link + 1) << 24)``; -1 marks pixels that hit nothing.
+    """
+    seg = np.asarray(seg, dtype=np.int32)
+    hit = seg >= 0
+    obj = np.where(hit, seg & ((1 << 24) - 1), -1).astype(np.int32)
+    link = np.where(hit, (seg >> 24) - 1, -1).astype(np.int32)
+    return obj, link
+
+
+class Simulator:
+    """One PyBullet DIRECT client holding one scene."""
+
+    def __init__(self, physics: PhysicsConfig, *, renderer: str = "tiny") -> None:
+        self.physics = physics
+        self.cid = p.connect(p.DIRECT)
+        self._closed = False
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self.renderer = renderer
+        self._egl = None
+        self._setup_world()
+        if renderer == "egl":
+            self._load_egl()
+
+    def _setup_world(self) -> None:
+        p.setGravity(0, 0, GRAVITY, physicsClientId=self.cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.physics.timestep_s,
+                                    numSolverIterations=self.physics.solver_iterations,
+                                    deterministicOverlappingPairs=1, physicsClientId=self.cid)
+        self.body_of: dict[int, int] = {}  # instance id -> body id
+        self.iid_of: dict[int, int] = {}  # body id -> instance id
+        self.static_bodies: list[int] = []
+
+    def reset(self) -> None:
+        """Empty the world (``resetSimulation``) so a scene can be rebuilt from scratch in this client."""
+        p.resetSimulation(physicsClientId=self.cid)
+        self._setup_world()
+
+    def _load_egl(self) -> None:
+        import pkgutil
+
+        loader = pkgutil.get_loader("eglRenderer")
+        plugin = -1
+        if loader is not None:
+            plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=self.cid)
+        if plugin < 0:
+            self.close()
+            raise ConfigError("the EGL renderer plugin could not be loaded on this machine", field="renderer",
+                              hint="use renderer: tiny (ER_TINY_RENDERER works headless on any CPU)")
+        self._egl = plugin
+
+    # ------------------------------------------------------------------------------- lifecycle --
+    def close(self) -> None:
+        if not self._closed:
+            if self._egl is not None:
+                p.unloadPlugin(self._egl, physicsClientId=self.cid)
+            p.disconnect(physicsClientId=self.cid)
+            self._closed = True
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def __enter__(self) -> Simulator:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------------------------- build ---
+    def build(self, spec: SceneSpec, *, visuals: bool = True, texture_px: int = 128,
+              poses: dict[int, np.ndarray] | None = None) -> None:
+        """Floor, support and parcels; ``poses`` (instance id -> 4x4) overrides the drop poses."""
+        c = self.cid
+        self.floor_z = spec.support.floor_z
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[4, 4, 0.001], rgbaColor=[*FLOOR_RGB, 1],
+                                  visualFramePosition=[0, 0, -0.001], physicsClientId=c) if visuals else -1
+        floor = p.createMultiBody(0, plane, vis, physicsClientId=c)
+        self.static_bodies.append(floor)
+        for b in spec.support.boxes:
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(b.half_extents), physicsClientId=c)
+            v = p.createVisualShape(p.GEOM_BOX, halfExtents=list(b.half_extents), rgbaColor=[*b.rgb, 1],
+                                    physicsClientId=c) if visuals else -1
+            body = p.createMultiBody(0, col, v, basePosition=list(b.centre), physicsClientId=c)
+            p.changeDynamics(body, -1, lateralFriction=0.6, physicsClientId=c)
+            self.static_bodies.append(body)
+        dropped = []
+        for ps in spec.parcels:
+            if poses is not None:
+                self.add_parcel(ps, visuals=visuals, texture_px=texture_px, pose=poses[ps.instance_id])
+            elif ps.drop_gap_m is None:
+                self.add_parcel(ps, visuals=visuals, texture_px=texture_px)
+            else:
+                dropped.append(ps)
+        for ps in dropped:
+            body = self.drop_parcel(ps, visuals=visuals, texture_px=texture_px)
+            # Let it land before the next one is released: until it is slow, at most drop_interval_steps.
+            done = 0
+            while done < self.physics.drop_interval_steps:
+                self.step(10)
+                done += 10
+                v, _ = p.getBaseVelocity(body, physicsClientId=c)
+                if done >= 30 and float(np.linalg.norm(v)) < 0.05:
+                    break
+
+    def drop_parcel(self, ps: ParcelSpec, *, visuals: bool = True, texture_px: int = 128) -> int:
+        """Release a parcel ``ps.drop_gap_m`` above the highest parcel under its footprint (or the support)."""
+        body = self.add_parcel(ps, visuals=visuals, texture_px=texture_px)
+        lo, hi = p.getAABB(body, physicsClientId=self.cid)
+        x, y = ps.position[0], ps.position[1]
+        base = self.floor_z
+        for other in self.iid_of:
+            if other == body:
+                continue
+            olo, ohi = p.getAABB(other, physicsClientId=self.cid)
+            if olo[0] < hi[0] and lo[0] < ohi[0] and olo[1] < hi[1] and lo[1] < ohi[1]:
+                base = max(base, ohi[2])
+        half_z = (hi[2] - lo[2]) / 2
+        p.resetBasePositionAndOrientation(body, [x, y, base + ps.drop_gap_m + half_z], list(ps.quaternion_xyzw),
+                                          physicsClientId=self.cid)
+        return body
+
+    def add_parcel(self, ps: ParcelSpec, *, visuals: bool = True, texture_px: int = 128,
+                   pose: np.ndarray | None = None) -> int:
+        c = self.cid
+        geo = assets.geometry(ps.shape)
+        if ps.shape.kind == "box":
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=(geo.size_m / 2).tolist(), physicsClientId=c)
+        else:
+            # A convex hull of the pillow mesh: bullet's mesh collision for dynamic bodies is convex.
+            col = p.createCollisionShape(p.GEOM_MESH, vertices=geo.collision_vertices().tolist(), physicsClientId=c)
+        vis = -1
+        if visuals:
+            m = geo.mesh
+            vis = p.createVisualShape(p.GEOM_MESH, vertices=m.vertices.tolist(), indices=m.faces.ravel().tolist(),
+                                      uvs=m.uvs.tolist(), normals=m.normals.tolist(), physicsClientId=c)
+        if pose is None:
+            pos, orn = list(ps.position), list(ps.quaternion_xyzw)
+        else:
+            pos, orn = _pose_to_pq(pose)
+        body = p.createMultiBody(ps.mass_kg, col, vis, basePosition=pos, baseOrientation=orn, physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=ps.friction, restitution=ps.restitution,
+                         spinningFriction=0.002, rollingFriction=0.0005, linearDamping=0.04, angularDamping=0.04,
+                         physicsClientId=c)
+        if visuals:
+            label_tiles = (4,) if ps.shape.kind == "box" else (0,)
+            atlas = assets.make_texture(ps.texture, geo.mesh.atlas_tiles, texture_px, label_tiles=label_tiles)
+            tid = p.loadTexture(self._write_texture(ps.instance_id, atlas), physicsClientId=c)
+            p.changeVisualShape(body, -1, textureUniqueId=tid, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
+        self.body_of[ps.instance_id] = body
+        self.iid_of[body] = ps.instance_id
+        return body
+
+    def remove_parcel(self, iid: int) -> None:
+        body = self.body_of.pop(iid)
+        del self.iid_of[body]
+        p.removeBody(body, physicsClientId=self.cid)
+
+    def _write_texture(self, iid: int, rgb: np.ndarray) -> str:
+        # PyBullet loads textures only from files; each client gets its own temporary folder.
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="parceldata-tex-")
+        path = os.path.join(self._tmp.name, f"parcel{iid}.png")
+        cv2.imwrite(path, rgb[:, :, ::-1])
+        return path
+
+    # -------------------------------------------------------------------------------- physics ---
+    def step(self, n: int) -> None:
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=self.cid)
+
+    def settle(self) -> SettleResult:
+        """Step until every parcel is at rest for ``rest_checks`` checks in a row, or the step cap."""
+        ph = self.physics
+        steps, calm = 0, 0
+        while steps < ph.max_settle_steps:
+            self.step(ph.check_every)
+            steps += ph.check_every
+            lin, ang = self.max_speeds()
+            calm = calm + 1 if (lin < ph.rest_linear_mps and ang < ph.rest_angular_rps) else 0
+            if calm >= ph.rest_checks:
+                return SettleResult(steps, True)
+        return SettleResult(steps, False)
+
+    def max_speeds(self) -> tuple[float, float]:
+        lin = ang = 0.0
+        for body in self.iid_of:
+            v, w = p.getBaseVelocity(body, physicsClientId=self.cid)
+            lin, ang = max(lin, float(np.linalg.norm(v))), max(ang, float(np.linalg.norm(w)))
+        return lin, ang
+
+    def poses(self) -> dict[int, np.ndarray]:
+        """instance id -> 4x4 T_world_parcel."""
+        out = {}
+        for iid, body in self.body_of.items():
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+            out[iid] = pq_to_pose(pos, orn)
+        return out
+
+    def problems(self, spec: SceneSpec, settle: SettleResult) -> list[str]:
+        """Why a settled scene must be resampled: exploded, interpenetrating, out of workspace, unsettled."""
+        ph = self.physics
+        reasons = []
+        lin, _ = self.max_speeds()
+        poses = self.poses()
+        if not np.isfinite(lin) or lin > ph.explode_speed_mps or any(
+                not np.isfinite(T).all() or T[2, 3] > 5.0 for T in poses.values()):
+            reasons.append("exploded")
+        sup = spec.support
+        (x0, y0), (x1, y1) = sup.workspace_min, sup.workspace_max
+        m = ph.workspace_margin_m
+        for iid, T in sorted(poses.items()):
+            x, y, z = T[:3, 3]
+            if not (x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m) or z < sup.floor_z - m:
+                reasons.append(f"out of workspace (parcel {iid})")
+                break
+        deepest = min((c[8] for c in p.getContactPoints(physicsClientId=self.cid)), default=0.0)
+        if deepest < -ph.penetration_tol_m:
+            reasons.append(f"interpenetrating ({-deepest * 1000:.1f} mm)")
+        if not settle.at_rest:
+            reasons.append(f"not at rest after {settle.steps} steps")
+        return reasons
+
+    def supports(self, min_force_n: float = 1e-3, min_normal_z: float = 0.3) -> dict[int, tuple[int, ...]]:
+        """instance id -> sorted ids of what it rests on, from the last step's contact points.
+
+        B supports A when they touch with a normal force above ``min_force_n`` and the contact
+        normal (from B towards A) points upwards (z > ``min_normal_z``). The floor, bin and pallet
+        count as id 0.
+        """
+        out: dict[int, set[int]] = {iid: set() for iid in self.body_of}
+        for cp in p.getContactPoints(physicsClientId=self.cid):
+            a, b, normal_on_b, force = cp[1], cp[2], cp[7], cp[9]
+            if force < min_force_n:
+                continue
+            for top, bottom, nz in ((a, b, normal_on_b[2]), (b, a, -normal_on_b[2])):
+                if top in self.iid_of and nz > min_normal_z:
+                    out[self.iid_of[top]].add(self.iid_of.get(bottom, 0))
+        return {iid: tuple(sorted(s)) for iid, s in out.items()}
+
+    # ------------------------------------------------------------------------------- rendering --
+    def render(self, cam: CameraSpec, light: LightSpec | None, *, segmentation: bool = True) -> Render:
+        view, proj = opengl_matrices(cam)
+        kw = {}
+        if light is not None:
+            kw = dict(lightDirection=list(light.direction_world), lightColor=list(light.color),
+                      lightDistance=4.0, shadow=int(light.shadows), lightAmbientCoeff=light.ambient,
+                      lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular)
+        renderer = p.ER_BULLET_HARDWARE_OPENGL if self._egl is not None else p.ER_TINY_RENDERER
+        flags = p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else p.ER_NO_SEGMENTATION_MASK
+        w, h, rgba, zbuf, seg = p.getCameraImage(cam.width, cam.height, view, proj, renderer=renderer,
+                                                 flags=flags, physicsClientId=self.cid, **kw)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+        d = np.asarray(zbuf, dtype=np.float64).reshape(h, w)
+        n, f = cam.near_m, cam.far_m
+        depth = f * n / (f - (f - n) * d)
+        depth[d >= 1.0 - 1e-7] = 0.0  # nothing hit within the far plane: no reading
+        if segmentation:
+            obj, link = decode_segmentation(np.asarray(seg).reshape(h, w))
+            lut = np.zeros(max([*self.iid_of, *self.static_bodies, 0]) + 1, np.uint16)
+            for body, iid in self.iid_of.items():
+                lut[body] = iid
+            inst = np.where(obj >= 0, lut[np.clip(obj, 0, len(lut) - 1)], 0).astype(np.uint16)
+        else:
+            obj = link = np.full((h, w), -1, np.int32)
+            inst = np.zeros((h, w), np.uint16)
+        return Render(rgb=rgb, depth_m=depth, instances=inst, object_ids=obj, link_ids=link)
+
+
+def pq_to_pose(pos, orn) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+    T[:3, 3] = pos
+    return T
+
+
+def _pose_to_pq(T: np.ndarray) -> tuple[list[float], list[float]]:
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(np.asarray(T)[:3, :3]).as_quat()
+    return np.asarray(T)[:3, 3].tolist(), q.tolist()
