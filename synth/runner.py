@@ -33,9 +33,9 @@ import fcntl
 import importlib
 import math
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
 import pickle
-import queue
 import signal
 import sys
 import time
@@ -207,9 +207,9 @@ def _die_with_parent() -> None:
             pass
 
 
-def _local_worker(out: str, cfg_blob: bytes, shard_no: int, tasks: Sequence[SceneTask], scene_fn: str,
-                  results: Any, alive: Any) -> None:
-    """Body of one local worker process: one shard, one message per scene, then exit.
+def _local_worker(out: str, cfg_blob: bytes, tasks: Sequence[SceneTask], scene_fn: str, conn: Any,
+                  alive: Any) -> None:
+    """Body of one local worker process: one shard, one message per scene on ``conn``, then exit.
 
     ``alive`` is the read end of a pipe whose only write end the main process holds: it reads as
     end-of-file the moment the main process dies (``kill -9`` included, zombie or not), and the worker
@@ -222,12 +222,10 @@ def _local_worker(out: str, cfg_blob: bytes, shard_no: int, tasks: Sequence[Scen
         if alive.poll(0):  # EOF: the run we belong to is gone
             os._exit(1)
 
-    def tick(s: SceneSummary) -> None:
-        results.put(("scene", shard_no, s))
-
     try:
         guard()
-        run_shard(out, pickle.loads(cfg_blob), tasks, scene_fn, on_scene=tick, guard=guard)
+        run_shard(out, pickle.loads(cfg_blob), tasks, scene_fn, on_scene=lambda s: conn.send(("scene", s)),
+                  guard=guard)
     except BaseException as e:  # report everything; the parent decides
         tb = traceback.format_exc()
         try:
@@ -235,12 +233,11 @@ def _local_worker(out: str, cfg_blob: bytes, shard_no: int, tasks: Sequence[Scen
             pickle.loads(blob)
         except Exception:
             blob = b""
-        results.put(("error", shard_no, blob, tb))
-        results.close()
-        results.join_thread()
-        os._exit(1)
-    results.close()
-    results.join_thread()
+        try:
+            conn.send(("error", blob, tb))
+        finally:
+            os._exit(1)
+    conn.close()
 
 
 def _mp_context(scene_fn: str) -> mp.context.BaseContext:
@@ -254,13 +251,15 @@ def _mp_context(scene_fn: str) -> mp.context.BaseContext:
 
 def run_local(out: Path, spec: RunSpec, shards: Iterator[list[SceneTask]], *, workers: int, scene_fn: str
               ) -> Iterator[SceneSummary]:
-    """Run shards in fresh worker processes, at most ``workers`` at once; yield scenes as they finish."""
+    """Run shards in fresh worker processes, at most ``workers`` at once; yield scenes as they finish.
+
+    Each worker reports on its own pipe; the parent sleeps in ``multiprocessing.connection.wait`` on
+    the pipes and the processes' sentinels, so a finished shard is replaced at once.
+    """
     ctx = _mp_context(scene_fn)
-    results = ctx.Queue()
     alive_r, alive_w = ctx.Pipe(duplex=False)  # only this process holds alive_w
     cfg_blob = pickle.dumps(spec.cfg)
-    running: dict[int, tuple[Any, int]] = {}  # shard -> (process, scenes still to come)
-    remaining: dict[int, int] = {}
+    running: dict[int, _Shard] = {}
     shards = iter(shards)
     exhausted = False
     next_no = 0
@@ -272,52 +271,68 @@ def run_local(out: Path, spec: RunSpec, shards: Iterator[list[SceneTask]], *, wo
                 except StopIteration:
                     exhausted = True
                     break
+                r, w = ctx.Pipe(duplex=False)
                 p = ctx.Process(target=_local_worker, name=f"parceldata-shard-{next_no}",
-                                args=(str(out), cfg_blob, next_no, tasks, scene_fn, results, alive_r),
-                                daemon=True)
+                                args=(str(out), cfg_blob, tasks, scene_fn, w, alive_r), daemon=True)
                 p.start()
-                running[next_no] = (p, len(tasks))
-                remaining[next_no] = len(tasks)
+                w.close()  # the worker holds the write end now
+                running[next_no] = _Shard(p, r, len(tasks))
                 next_no += 1
             if not running:
                 return
-            try:
-                msg = results.get(timeout=0.2)
-            except queue.Empty:
-                msg = None
-            if msg is not None:
-                if msg[0] == "scene":
-                    remaining[msg[1]] -= 1
-                    yield msg[2]
-                else:
-                    _, shard_no, blob, tb = msg
-                    _raise_worker_error(shard_no, blob, tb)
-                continue
-            # The queue is drained: reap processes that have exited.
-            for no, (p, _) in list(running.items()):
-                if p.is_alive():
+            by_handle = {}
+            for no, sh in running.items():
+                by_handle[sh.conn] = no
+                by_handle[sh.process.sentinel] = no
+            for ready in mp_connection.wait(list(by_handle)):
+                no = by_handle[ready]
+                if no not in running:
                     continue
-                p.join()
-                if remaining[no] == 0 and p.exitcode == 0:
-                    del running[no], remaining[no]
-                elif p.exitcode != 0 and remaining[no]:
-                    raise RuntimeError(f"worker of shard {no} died with exit code {p.exitcode} before it "
-                                       f"finished its scenes (out of memory or a simulator crash?); run the "
-                                       f"same command again to resume")
-                elif remaining[no]:
-                    raise RuntimeError(f"worker of shard {no} exited without finishing its scenes")
-                else:
-                    del running[no], remaining[no]
+                sh = running[no]
+                yield from sh.drain(no)
+                if ready is sh.process.sentinel or sh.eof:
+                    sh.process.join()
+                    yield from sh.drain(no)
+                    sh.finish(no)
+                    del running[no]
     finally:
-        for p, _ in running.values():
-            if p.is_alive():
-                p.terminate()
-        for p, _ in running.values():
-            p.join(timeout=10)
-        results.close()
-        results.cancel_join_thread()
+        for sh in running.values():
+            if sh.process.is_alive():
+                sh.process.terminate()
+        for sh in running.values():
+            sh.process.join(timeout=10)
+            sh.conn.close()
         alive_r.close()
         alive_w.close()
+
+
+class _Shard:
+    """A running worker process, its result pipe and the scenes still to come from it."""
+
+    def __init__(self, process: Any, conn: Any, n: int) -> None:
+        self.process, self.conn, self.remaining, self.eof = process, conn, n, False
+
+    def drain(self, no: int) -> Iterator[SceneSummary]:
+        while not self.eof and self.conn.poll(0):
+            try:
+                msg = self.conn.recv()
+            except (EOFError, OSError):
+                self.eof = True
+                break
+            if msg[0] == "scene":
+                self.remaining -= 1
+                yield msg[1]
+            else:
+                _raise_worker_error(no, msg[1], msg[2])
+
+    def finish(self, no: int) -> None:
+        code = self.process.exitcode
+        self.conn.close()
+        if self.remaining and code:
+            raise RuntimeError(f"worker of shard {no} died with exit code {code} before it finished its scenes "
+                               f"(out of memory or a simulator crash?); run the same command again to resume")
+        if self.remaining:
+            raise RuntimeError(f"worker of shard {no} exited without finishing its scenes")
 
 
 def _raise_worker_error(shard_no: int, blob: bytes, tb: str) -> None:
