@@ -24,33 +24,35 @@ from synth.config import SensorConfig
 
 def surface_normals(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(H, W, 3) camera-frame unit normals from a metric depth map by central differences
-    (one-sided at the image border; zeros where the depth is missing)."""
+    (one-sided at the image border; zeros where the depth is missing), oriented towards the camera."""
     h, w = depth_m.shape
     K = np.asarray(K, dtype=np.float64)
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    z = depth_m
-    pts = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=-1)
-    dx = np.gradient(pts, axis=1)
-    dy = np.gradient(pts, axis=0)
-    n = np.cross(dx, dy)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    valid = (norm[..., 0] > 1e-12) & (z > 0)
-    n = np.where(valid[..., None], n / np.maximum(norm, 1e-12), 0.0)
-    n = np.where((n[..., 2:3] > 0), -n, n)  # towards the camera
-    return n
+    z = np.asarray(depth_m, dtype=np.float64)
+    xs = ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :]
+    ys = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None]
+    X, Y = xs * z, ys * z
+    # Tangents along columns (a) and rows (b), component by component (cheaper than (H, W, 3) stacks).
+    ax, ay, az = (np.gradient(c, axis=1) for c in (X, Y, z))
+    bx, by, bz = (np.gradient(c, axis=0) for c in (X, Y, z))
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    valid = (norm > 1e-12) & (z > 0)
+    inv = np.where(valid, 1.0 / np.where(valid, norm, 1.0), 0.0)
+    flip = np.where(nz > 0, -inv, inv)  # towards the camera (negative z)
+    return np.stack([nx * flip, ny * flip, nz * flip], axis=-1)
 
 
 def incidence_angle(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
     """(H, W) angle in radians between the viewing ray and the surface normal (pi/2 where unknown)."""
     h, w = depth_m.shape
     K = np.asarray(K, dtype=np.float64)
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
-    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    rx = ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :]
+    ry = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None]
+    rn = np.sqrt(rx * rx + ry * ry + 1.0)
     n = surface_normals(depth_m, K)
-    cos = np.abs(np.einsum("hwc,hwc->hw", rays, n))
-    ang = np.arccos(np.clip(cos, 0.0, 1.0))
-    return np.where(np.linalg.norm(n, axis=-1) > 0, ang, np.pi / 2)
+    cos = np.abs(n[..., 0] * rx + n[..., 1] * ry + n[..., 2]) / rn
+    known = (n[..., 0] != 0) | (n[..., 1] != 0) | (n[..., 2] != 0)
+    return np.where(known, np.arccos(np.clip(cos, 0.0, 1.0)), np.pi / 2)
 
 
 def axial_sigma(z: np.ndarray, theta: np.ndarray, cfg: SensorConfig) -> np.ndarray:
