@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2, help="worker count compared with 1 (default 2)")
+    p.add_argument("--repeat", type=int, default=2,
+                   help="runs per worker count, alternating; the fastest counts (default 2: robust to "
+                        "other load on a shared machine)")
     p.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
     return p
 
@@ -108,22 +111,25 @@ def main(args: argparse.Namespace) -> dict:
                        split_fractions=dict(cfg_off.splits), name="bench")
         # Start the runner's fork server (it imports the generator once) before timing either run.
         generate_dataset(tmp / "warm-up", spec, 1, workers=1, progress=False, log=lambda m: None)
-        walls = {}
-        for w in (1, args.workers):
-            t0 = time.perf_counter()
-            generate_dataset(tmp / f"w{w}", spec, args.speedup_scenes, workers=w, progress=False,
-                             log=lambda m: None)
-            walls[w] = time.perf_counter() - t0
-        same = _tree(tmp / "w1") == _tree(tmp / f"w{args.workers}")
+        runs: dict[int, list[float]] = {1: [], args.workers: []}
+        for r in range(args.repeat):
+            for w in runs:
+                out = tmp / f"w{w}-{r}"
+                t0 = time.perf_counter()
+                generate_dataset(out, spec, args.speedup_scenes, workers=w, progress=False, log=lambda m: None)
+                runs[w].append(time.perf_counter() - t0)
+        walls = {w: min(t) for w, t in runs.items()}
+        same = all(_tree(tmp / f"w{w}-{r}") == _tree(tmp / "w1-0") for w in runs for r in range(args.repeat))
     n = args.speedup_scenes
     print(f"\nrunner, pick labels off, {n} scenes (process per shard, wall clock including start-up):")
     for w, t in walls.items():
-        print(f"  {w} worker(s): {t:7.2f} s  {n / t:6.3f} scenes/s")
+        every = ", ".join(f"{x:.2f}" for x in runs[w])
+        print(f"  {w} worker(s): {t:7.2f} s  {n / t:6.3f} scenes/s   (fastest of {every} s)")
     speedup = walls[1] / walls[args.workers]
     print(f"speed-up 1 -> {args.workers} workers: {speedup:.2f} (target >= 1.8); "
           f"byte-identical outputs: {'yes' if same else 'NO'}")
     print("for comparison: BlenderProc's docs give 1-4 s per image")
-    res.update(speedup_scenes=n, wall_s={str(k): v for k, v in walls.items()}, speedup=speedup,
+    res.update(speedup_scenes=n, wall_s={str(k): v for k, v in runs.items()}, speedup=speedup,
                byte_identical=same)
     if args.json:
         args.json.write_text(json.dumps(res, indent=1) + "\n")

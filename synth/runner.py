@@ -243,7 +243,9 @@ def _local_worker(out: str, cfg_blob: bytes, tasks: Sequence[SceneTask], scene_f
 def _mp_context(scene_fn: str) -> mp.context.BaseContext:
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        # Preloading imports numpy, OpenCV, PyBullet and the scene code once, in the fork server.
+        # Preloading imports numpy, OpenCV, PyBullet and the scene code once, in the fork server. (On
+        # Python 3.11 the server ignores the parent's sys.path, so a scene module that is importable only
+        # through it, such as a test's, is imported again by each worker: slower, not wrong.)
         ctx.set_forkserver_preload(["synth.runner", scene_fn.partition(":")[0]])
         return ctx
     return mp.get_context("spawn")
