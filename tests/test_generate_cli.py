@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import pytest
 from test_generate_runner import FAKE, tree_bytes
 
@@ -11,8 +9,6 @@ from parceldata import io
 from parceldata.cli import main
 from parceldata.validate import validate_dataset
 from synth import runner
-
-HAS_SCENE = importlib.util.find_spec("synth.scene") is not None
 
 
 def cli(*argv: str) -> int:
@@ -66,7 +62,6 @@ def test_a_config_file_and_overrides_reach_the_manifest(tmp_path, capsys):
     assert "another config" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not HAS_SCENE, reason="synth.scene (the PyBullet generator) is not in this checkout")
 def test_the_tiny_preset_generates_a_valid_dataset_identically_on_1_and_2_workers(tmp_path, capsys):
     one, two = tmp_path / "w1", tmp_path / "w2"
     assert cli("--out", str(one), "--scenes", "3", "--seed", "1", "--preset", "tiny", "--workers", "1") == 0
