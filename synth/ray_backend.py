@@ -22,7 +22,7 @@ from parceldata.errors import ParcelDataError
 from synth.runner import RunSpec, SceneSummary, SceneTask, run_shard
 
 
-def _import_ray() -> Any:
+def import_ray() -> Any:
     try:
         import ray
     except ImportError:
@@ -41,7 +41,7 @@ def run_ray(out: Path, spec: RunSpec, shards: Iterator[list[SceneTask]], *, work
     ``workers`` CPUs, which it shuts down at the end. At most twice the cluster's CPUs of shards are in
     flight, so a million-scene run does not hold a million task references in the driver.
     """
-    ray = _import_ray()
+    ray = import_ray()
     started = False
     if not ray.is_initialized():
         kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.WARNING}

@@ -518,6 +518,10 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
     if backend not in ("local", "ray"):
         raise ParcelDataError(f"unknown backend {backend!r}; use local or ray", field="backend")
     check_fractions(spec.split_fractions)
+    if backend == "ray":
+        from synth.ray_backend import import_ray
+
+        import_ray()  # refuse before touching the folder when the extra is missing
     _check_folder(out, spec, n_scenes)
     out.mkdir(parents=True, exist_ok=True)
     lock = _lock(out)

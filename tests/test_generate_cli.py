@@ -76,3 +76,14 @@ def test_the_tiny_preset_generates_a_valid_dataset_identically_on_1_and_2_worker
     assert m.counts.resamples == sum(s.sim.attempts - 1 for s in scenes)
     assert all(3 <= len(s.parcels) <= 5 for s in scenes)
     assert not (one / runner.STATE_FILE).exists()
+
+
+def test_the_ray_backend_without_ray_installed_says_how_to_get_it(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` raise ImportError
+    out = tmp_path / "r"
+    assert cli("--out", str(out), "--scenes", "2", "--backend", "ray", "--scene-fn", FAKE) == 1
+    err = capsys.readouterr().err
+    assert "pip install 'parceldata[ray]'" in err and "Traceback" not in err
+    assert not out.exists()

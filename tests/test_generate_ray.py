@@ -48,3 +48,13 @@ def test_ray_backend_matches_the_local_backend_byte_for_byte(local_ray, tmp_path
 def test_an_error_in_a_ray_task_reaches_the_caller(local_ray, tmp_path):
     with pytest.raises(ConfigError, match="planted failure"):
         gen(tmp_path / "fail", 3, spec(FakeCfg(fail_on=1)), workers=2, backend="ray", shard_size=1)
+
+
+@pytest.mark.slow
+def test_ray_and_local_agree_with_the_pybullet_generator(local_ray, tmp_path):
+    from parceldata.cli import main
+
+    base = ["generate", "--scenes", "3", "--seed", "2", "--preset", "tiny", "--workers", "2", "--shard-size", "1"]
+    assert main([*base, "--out", str(tmp_path / "local")]) == 0
+    assert main([*base, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
+    assert tree_bytes(tmp_path / "ray") == tree_bytes(tmp_path / "local")
