@@ -54,6 +54,7 @@ from parceldata.schema import (
     CATEGORIES,
     FORMAT_NAME,
     FORMAT_VERSION,
+    SPLITS,
     Counts,
     Manifest,
     Parcel,
@@ -485,7 +486,7 @@ def _verify_finished(out: Path, n_scenes: int, splits: list[str], spec: RunSpec,
 
 
 def build_manifest(spec: RunSpec, splits: list[str], totals: _Totals) -> Manifest:
-    by_split: dict[str, list[str]] = {name: [] for name in spec.split_fractions}
+    by_split: dict[str, list[str]] = {name: [] for name in SPLITS if name in spec.split_fractions}
     for i, s in enumerate(splits):
         by_split[s].append(scene_id_of(i))
     absent = tuple(f for f in _OPTIONAL_PARCEL_FIELDS if f not in totals.present) if totals.parcels else ()

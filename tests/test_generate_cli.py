@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import yaml
 from test_generate_runner import FAKE, tree_bytes
 
 from parceldata import io
@@ -57,6 +58,7 @@ def test_a_config_file_and_overrides_reach_the_manifest(tmp_path, capsys):
     assert m.source.config["pick"]["enabled"] is False
     assert m.source.config["splits"] == {"train": 1.0} and m.source.config["base_seed"] == 0
     assert io.Dataset(out).scene("000000").camera.width == 96
+    assert yaml.safe_load((out / runner.CONFIG_FILE).read_text()) == m.source.config  # every float round-trips
     # Same command, other overrides: refused, naming the folder, exit 1.
     assert cli("--out", str(out), "--scenes", "3", "--config", str(cfg), "--scene-fn", FAKE) == 1
     assert "another config" in capsys.readouterr().err
