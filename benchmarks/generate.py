@@ -35,10 +35,10 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="example:\n  python benchmarks/generate.py --scenes 6 --speedup-scenes 8")
+                                epilog="example:\n  python benchmarks/generate.py --scenes 6 --speedup-scenes 12")
     p.add_argument("--scenes", type=int, default=6, help="scenes per single-process measurement (default 6)")
-    p.add_argument("--speedup-scenes", type=int, default=8,
-                   help="scenes per run of the 1- vs 2-worker comparison (default 8)")
+    p.add_argument("--speedup-scenes", type=int, default=12,
+                   help="scenes per run of the 1- vs 2-worker comparison (default 12)")
     p.add_argument("--preset", default="default")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
@@ -90,6 +90,10 @@ def main(args: argparse.Namespace) -> dict:
                  "seed": args.seed, "cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory(prefix="bench-generate-") as tmp:
         tmp = Path(tmp)
+        # Warm up (first-call costs: PyBullet's first client, lazy imports, caches) on a scene not timed.
+        warm = [scene_seed(args.seed, "test", 0)]
+        _time_ceiling(cfg_off, warm)
+        _time_full(cfg_on, warm, tmp / "warm-up-full")
         ceiling = _time_ceiling(cfg_off, seeds)
         off = _time_full(cfg_off, seeds, tmp / "off")
         on = _time_full(cfg_on, seeds, tmp / "on")
