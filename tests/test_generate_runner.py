@@ -234,7 +234,7 @@ def kill_and_resume(tmp_path: Path, n: int, kill_after: int, extra: list[str], d
     assert proc.poll() is None, "the run finished before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    time.sleep(0.3)
+    time.sleep(1.0)  # a write that had begun may finish; none may begin after the kill
     killed_at = _scenes_done(out)
     assert kill_after <= killed_at < n
     assert not (out / io.MANIFEST).exists() and (out / runner.STATE_FILE).exists()
