@@ -290,7 +290,7 @@ def derive_parcel(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_w
             if T_world_cam is not None:
                 nw = camera.rotate(T_world_cam, plane.normal)[0]
                 normal_world = tuple(float(x) for x in nw / np.linalg.norm(nw))
-        keypoints = labels.keypoints_from_px(rect, visible)
+        keypoints = labels.keypoints_from_px(rect, face.visible)
         preferred = labels.diagonal_intersection(rect)
         if plane is not None:
             p = intersect_plane(preferred[None], K, plane)[0]

@@ -114,14 +114,20 @@ def diagonal_intersection(p: np.ndarray) -> np.ndarray:
     return a + t * r
 
 
-def keypoints_from_px(points_uv: np.ndarray, visible_mask: np.ndarray) -> tuple[Keypoint, ...]:
-    """(4, 2) ordered pixel points -> Keypoints; visibility 2 if the pixel is in the parcel's visible
-    mask, 1 if labelled but occluded or outside the image (COCO convention)."""
-    h, w = visible_mask.shape
+def keypoints_from_px(points_uv: np.ndarray, face_visible: np.ndarray) -> tuple[Keypoint, ...]:
+    """(4, 2) ordered pixel points -> Keypoints with COCO visibility: 2 when the keypoint's pixel is on
+    the visible sorting face, 1 when it is inside the image but hidden, 0 (not labelled, the projected
+    coordinates kept) when it projects outside the image."""
+    h, w = face_visible.shape
     out = []
     for u, v in np.asarray(points_uv, dtype=np.float64):
         r, c = int(round(v)), int(round(u))
-        vis = 2 if (0 <= r < h and 0 <= c < w and visible_mask[r, c]) else 1
+        if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
+            vis = 0
+        elif 0 <= r < h and 0 <= c < w and face_visible[r, c]:
+            vis = 2
+        else:
+            vis = 1
         out.append(Keypoint(u=float(u), v=float(v), visibility=vis))
     return tuple(out)
 

@@ -85,7 +85,7 @@ def make_toy_scene(scene_id: str, rng: np.random.Generator, *, size: tuple[int, 
     K = camera.intrinsics_from_fov(w, h, 50.0)
     T_world_cam = camera.look_at(np.array([0.0, 0.0, 0.8]), np.array([0.0, 0.0, 0.0]))
     boxes: list[ToyBox] = []
-    for i in range(n_boxes):
+    for _ in range(n_boxes):
         sx, sy = rng.uniform(0.12, 0.24), rng.uniform(0.08, 0.16)
         sz = rng.uniform(0.04, 0.10)
         if boxes and rng.random() < 0.5:
@@ -133,7 +133,7 @@ def make_toy_scene(scene_id: str, rng: np.random.Generator, *, size: tuple[int, 
         T_cam_world = camera.invert(T_world_cam)
         rect_cam = camera.transform(T_cam_world, labels.picking_rectangle_3d(corners_w, rule.picking_rect_scale))
         uv = labels.order_corners(camera.project(rect_cam, K))
-        kps = labels.keypoints_from_px(uv, visible)
+        kps = labels.keypoints_from_px(uv, face_visible)
         normal_w = T[:3, 2]
         normal_cam = camera.rotate(T_cam_world, normal_w)[0]
         sort_pos = labels.diagonal_intersection(uv)
@@ -147,8 +147,11 @@ def make_toy_scene(scene_id: str, rng: np.random.Generator, *, size: tuple[int, 
         grasp = labels.grasp_from_face(point_px, depth_m, K, normal_cam, long_axis_cam)
         tilt = labels.face_tilt_deg(normal_cam, T_world_cam)
         pickable = labels.is_pickable(rule, occ, clearance, radius, tilt)
+        # Support: a listed (visible) box whose top is this box's bottom and whose footprint overlaps it
+        # (a straight-down camera, so overlapping amodal masks mean overlapping footprints).
         below = [j + 1 for j, o in enumerate(boxes[:b])
-                 if abs(o.centre[2] + o.size[2] / 2 - (box.centre[2] - box.size[2] / 2)) < 1e-9
+                 if (instances == j + 1).any()
+                 and abs(o.centre[2] + o.size[2] / 2 - (box.centre[2] - box.size[2] / 2)) < 1e-9
                  and (amodal & np.isfinite(depth_b[j])).any()]
         vis_rle = masks.encode(visible)
         parcels.append(Parcel(

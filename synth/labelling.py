@@ -157,15 +157,8 @@ def _project_tris(tris_local: np.ndarray, T_cam_parcel: np.ndarray, K: np.ndarra
 
 
 def _keypoints(uv: np.ndarray, face_visible: np.ndarray) -> tuple[Keypoint, Keypoint, Keypoint, Keypoint]:
-    """Visibility 2 when the keypoint's pixel is on the visible sorting face, 1 when it is inside the
-    image but hidden, 0 (not labelled, coordinates kept) when it projects outside the image."""
-    h, w = face_visible.shape
-    kps = labels.keypoints_from_px(uv, face_visible)
-    out = []
-    for kp in kps:
-        inside = -0.5 <= kp.u <= w - 0.5 and -0.5 <= kp.v <= h - 0.5
-        out.append(kp if inside else Keypoint(u=kp.u, v=kp.v, visibility=0))
-    return tuple(out)  # type: ignore[return-value]
+    """The shared rule of ``labels.keypoints_from_px``: 2 on the visible face, 1 hidden, 0 outside."""
+    return labels.keypoints_from_px(uv, face_visible)  # type: ignore[return-value]
 
 
 def _unit(v: np.ndarray) -> tuple[float, float, float]:
