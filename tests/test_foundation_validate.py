@@ -192,3 +192,12 @@ def test_absent_fields_are_skipped_and_reported(toy_copy):
 def test_paths_escaping_the_scene_are_refused(toy_copy, escape):
     _edit_scene(toy_copy, lambda d: d["files"].__setitem__("rgb", escape))
     assert any("files.rgb" in s and ("escapes" in s or "relative" in s) for s in _problems(toy_copy))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_toy_scenes_of_many_seeds_are_valid(tmp_path, seed):
+    """The analytic toy builder meets every invariant by construction, for crowded scenes too."""
+    from parceldata.testing import make_toy_dataset
+
+    rep = validate_dataset(make_toy_dataset(tmp_path / "t", n_scenes=2, seed=seed, n_boxes=7))
+    assert rep.ok, rep.problems
