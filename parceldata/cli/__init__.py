@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"parceldata {__version__}")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, module in COMMANDS:
+    for _name, module in COMMANDS:
         mod = importlib.import_module(f"parceldata.cli.{module}")
         p = mod.register(sub)
         p.set_defaults(_run=mod.run)

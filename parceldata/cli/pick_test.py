@@ -8,7 +8,9 @@ from parceldata.cli._common import add_command, not_available
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "pick-test", "the closed-loop simulated pick test (a later issue); not available yet", "parceldata pick-test --policy vs_mf --rounds 5 --seed 0 --out pick/")
+    p = add_command(sub, "pick-test",
+                    "the closed-loop simulated pick test (a later issue); not available yet",
+                    "parceldata pick-test --policy vs_mf --rounds 5 --seed 0 --out pick/")
     p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     return p
 

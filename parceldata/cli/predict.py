@@ -8,7 +8,9 @@ from parceldata.cli._common import add_command, not_available
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "predict", "predictions from a trained model (a later issue); not available yet", "parceldata predict runs/odmf --data data/tiny --out pred.json")
+    p = add_command(sub, "predict",
+                    "predictions from a trained model (a later issue); not available yet",
+                    "parceldata predict runs/odmf --data data/tiny --out pred.json")
     p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     return p
 

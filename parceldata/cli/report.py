@@ -8,7 +8,9 @@ from parceldata.cli._common import add_command, not_available
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "report", "the reproduction report (a later issue); not available yet", "parceldata report --profile quick --out report/")
+    p = add_command(sub, "report",
+                    "the reproduction report (a later issue); not available yet",
+                    "parceldata report --profile quick --out report/")
     p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     return p
 

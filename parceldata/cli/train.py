@@ -8,7 +8,9 @@ from parceldata.cli._common import add_command, not_available
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "train", "reference model training (a later issue); not available yet", "parceldata train od_mf --data data/tiny --out runs/odmf --profile quick")
+    p = add_command(sub, "train",
+                    "reference model training (a later issue); not available yet",
+                    "parceldata train od_mf --data data/tiny --out runs/odmf --profile quick")
     p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     return p
 

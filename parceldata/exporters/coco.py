@@ -3,9 +3,10 @@
 Standard COCO instances JSON that pycocotools loads, plus the fields other tools and checks read:
 ``images[].{depth_file, regions_file, scene_id, camera}`` and ``annotations[].{instance_id,
 amodal_segmentation, sorting_face, occlusion_degree, pickable, keypoints, num_keypoints, grasp,
-pose_world, size_m}``. Image ids are 1-based positions in the whole dataset's scene order (train, val, test),
-whatever split is exported, and annotation ids 1..M in export order; parcels with no visible pixel are left out (COCO has no use for
-an annotation of area 0) and counted in the summary.
+pose_world, size_m}``. Image ids are 1-based positions in the whole dataset's scene order
+(train, val, test), whatever split is exported, and annotation ids 1..M in export order; parcels
+with no visible pixel are left out (COCO has no use for an annotation of area 0) and counted in the
+summary.
 """
 
 from __future__ import annotations
