@@ -51,6 +51,7 @@ class ParcelGeometry:
             raise ValueError(f"unknown shape kind {shape.kind!r}")
         lo, hi = self.mesh.vertices.min(axis=0), self.mesh.vertices.max(axis=0)
         self.size_m = hi - lo  # (3,) full extents along the parcel's axes
+        self._hull: np.ndarray | None = None
 
     @property
     def regions(self) -> tuple[int, ...]:
@@ -107,15 +108,22 @@ class ParcelGeometry:
 
     def collision_vertices(self) -> np.ndarray:
         """(K, 3) vertices of the convex collision hull (trimesh), from a coarse 7 x 5 sampling of the
-        mesh grid: a hull of ~35 points collides several times faster than one of the full mesh."""
-        if self.shape.kind == "box":
-            return np.asarray(trimesh.convex.convex_hull(self.mesh.vertices).vertices)
-        nx, ny = PILLOW_GRID
-        gi = np.linspace(0, nx - 1, 7).round().astype(int)
-        gj = np.linspace(0, ny - 1, 5).round().astype(int)
-        idx = (gj[:, None] * nx + gi[None, :]).ravel()
-        pts = np.r_[self.mesh.vertices[idx], self.mesh.vertices[idx + nx * ny]]
-        return np.asarray(trimesh.convex.convex_hull(pts).vertices)
+        mesh grid: a hull of ~35 points collides several times faster than one of the full mesh.
+
+        Computed once per geometry (a scene builds each parcel in several worlds); read-only."""
+        if self._hull is None:
+            if self.shape.kind == "box":
+                pts = self.mesh.vertices
+            else:
+                nx, ny = PILLOW_GRID
+                gi = np.linspace(0, nx - 1, 7).round().astype(int)
+                gj = np.linspace(0, ny - 1, 5).round().astype(int)
+                idx = (gj[:, None] * nx + gi[None, :]).ravel()
+                pts = np.r_[self.mesh.vertices[idx], self.mesh.vertices[idx + nx * ny]]
+            hull = np.array(trimesh.convex.convex_hull(pts).vertices, dtype=np.float64)
+            hull.setflags(write=False)
+            self._hull = hull
+        return self._hull
 
 
 @lru_cache(maxsize=256)

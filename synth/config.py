@@ -143,6 +143,7 @@ class PickConfig:
     lift_steps: int = 48
     hold_steps: int = 24
     resettle_steps: int = 24
+    solver_iterations: int = 15  # in the trials' world (physics.solver_iterations settles the scene)
     max_force_n: float = 300.0  # the suction constraint's force limit
     max_translation_mm: float = 10.0  # palletizing_stability_benchmark: stable within 10 mm ...
     max_rotation_deg: float = 10.0  # ... and 10 degrees
@@ -373,6 +374,7 @@ def _check(cfg: GeneratorConfig, source: str) -> None:
     pk = cfg.pick
     need(pk.lift_steps >= 1 and pk.hold_steps >= 0 and pk.resettle_steps >= 0, "pick.lift_steps",
          "lift_steps must be >= 1, hold_steps and resettle_steps >= 0")
+    need(pk.solver_iterations >= 1, "pick.solver_iterations", "must be >= 1")
     need(pk.max_translation_mm > 0 and pk.max_rotation_deg > 0, "pick.max_translation_mm",
          "the stability thresholds must be positive")
     if cfg.occlusion.target_degree is not None:

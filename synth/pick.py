@@ -4,25 +4,45 @@ parcels one after another without disturbing the rest.
 
 The suction model is a fixed constraint between the parcel and the world whose pivot rises
 ``lift_height_m`` over ``lift_steps`` steps with a force limit of ``max_force_n`` (as ravens'
-suction gripper attaches a fixed constraint). Every trial rebuilds the collision-only scene from
-the settled poses in a fresh world (``resetSimulation``) instead of restoring a saved state
-(bullet3 #3993, #4387), lets it resettle for ``resettle_steps`` steps, records the others' poses,
-lifts, holds for ``hold_steps`` and measures. A pick is safe when every other parcel moved at most
+suction gripper attaches a fixed constraint). A pick is safe when every other parcel moved at most
 ``max_translation_mm`` and rotated at most ``max_rotation_deg`` (10 mm and 10 degrees by default,
 as uoc-wim/palletizing_stability_benchmark counts an item stable).
+
+Cost (the trials used to cost as much as the rest of the scene):
+
+- The collision-only scene is built **once per scene** from the settled poses and resettled for
+  ``resettle_steps``; every trial then puts each remaining parcel back at the trial's starting pose
+  with zero velocity (``resetBasePositionAndOrientation``, ``resetBaseVelocity``). This is no
+  ``restoreState`` (bullet3 #3993, #4387): the same calls happen in the same order for a given
+  scene in any process, so the labels stay deterministic. A picked parcel leaves the world with
+  ``removeBody``.
+- A parcel whose lift path meets no other parcel is not simulated: when no other parcel comes
+  within ``CLEAR_MARGIN_M`` of its collision shape translated straight up by anything from 0 to
+  ``lift_height_m``, nothing touches it or lies in its way, so lifting it cannot exert a force on
+  any other parcel: its disturbance is recorded as exactly zero. A parcel resting on another,
+  carrying one, or touching a neighbour beside it is always simulated.
+- A trial ends early once the lifted parcel's remaining path (up to the lift height) is clear in
+  the same sense and every other parcel has been at rest (``physics.rest_linear_mps``,
+  ``physics.rest_angular_rps``) for ``physics.rest_checks`` checks ``CHECK_EVERY`` steps apart:
+  from then on nothing can push the others, so the remaining lift and hold would not move them.
+- The trials' world runs ``pick.solver_iterations`` (15) solver iterations.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as p
 
 from parceldata.schema import Disturbance
+from synth import assets
 from synth.config import GeneratorConfig
-from synth.sim import Simulator
-from synth.spec import SceneSpec, with_parcels
+from synth.sim import Simulator, pq_to_pose
+from synth.spec import SceneSpec
+
+CLEAR_MARGIN_M = 0.005  # a parcel's box grown by this much: farther apart, two parcels cannot touch
+CHECK_EVERY = 4  # steps between two early-exit checks during a trial
 
 
 @dataclass(frozen=True)
@@ -31,6 +51,7 @@ class PickLabels:
     safe: dict[int, bool]
     order: tuple[int, ...]  # a removal sequence, each step safe; stops when no remaining parcel is safe
     trials: int  # lift trials simulated
+    skipped: int = 0  # lifts not simulated: the parcel's lift path met no other parcel (disturbance zero)
 
 
 def rotation_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -55,60 +76,167 @@ def is_safe(d: Disturbance, cfg: GeneratorConfig) -> bool:
     return d.max_translation_mm <= cfg.pick.max_translation_mm and d.max_rotation_deg <= cfg.pick.max_rotation_deg
 
 
-class _Trials:
-    def __init__(self, spec: SceneSpec, cfg: GeneratorConfig) -> None:
-        self.spec, self.cfg = spec, cfg
-        self.sim = Simulator(cfg.physics)
-        self.count = 0
+def world_aabb(points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned box (lo, hi), each (3,), of parcel-frame ``points`` (N, 3) posed by ``T`` (4x4)."""
+    w = points @ T[:3, :3].T + T[:3, 3]
+    return w.min(axis=0), w.max(axis=0)
 
-    def lift(self, state: dict[int, np.ndarray], target: int) -> tuple[Disturbance, dict[int, np.ndarray]]:
-        """Lift ``target`` from the scene made of the parcels in ``state`` (instance id -> pose)."""
+
+def _overlap(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> bool:
+    return bool((a[0] <= b[1]).all() and (b[0] <= a[1]).all())
+
+
+PQ = tuple[tuple[float, float, float], tuple[float, float, float, float]]  # PyBullet's (position, quaternion xyzw)
+
+
+class _Trials:
+    """The collision-only scene of one pick-label computation, built once and reused by every trial.
+
+    States are instance id -> (position, quaternion) exactly as PyBullet reported them, so that
+    putting a parcel back at a recorded pose is exact (no round trip through a matrix).
+    """
+
+    def __init__(self, spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig) -> None:
+        self.cfg = cfg
+        self.sim = Simulator(replace(cfg.physics, solver_iterations=cfg.pick.solver_iterations))
+        self.count = self.skipped = 0
+        # Collision points in the parcel frame: a box's corners, a pillow's hull vertices.
+        self.points: dict[int, np.ndarray] = {}
+        for q in spec.parcels:
+            geo = assets.geometry(q.shape)
+            if q.shape.kind == "box":
+                corners = [(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+                self.points[q.instance_id] = np.array(corners, dtype=np.float64) * (geo.size_m / 2)
+            else:
+                self.points[q.instance_id] = geo.collision_vertices()
+        self.sim.build(spec, visuals=False, poses=poses)
+        self.sim.step(cfg.pick.resettle_steps)
+        self.ref = self.read()
+
+    def read(self) -> dict[int, PQ]:
+        s = self.sim
+        return {iid: p.getBasePositionAndOrientation(b, physicsClientId=s.cid) for iid, b in sorted(s.body_of.items())}
+
+    # ------------------------------------------------------------------------------ geometry --
+    def _path_clear(self, state: dict[int, PQ], target: int, rise_m: float) -> bool:
+        """Whether no other parcel comes within ``CLEAR_MARGIN_M`` of ``target`` translated straight up
+        by anything from 0 to ``rise_m``, the world being in ``state``.
+
+        The target's collision shape is tested (``getClosestPoints`` against a shape at a pose) at
+        heights ``2 * CLEAR_MARGIN_M`` apart, so every point of the swept volume lies within the
+        margin of a tested copy. Parcels whose boxes miss the swept box are not tested.
+        """
+        s, m = self.sim, CLEAR_MARGIN_M
+        rise_m = max(rise_m, 0.0)
+        pos, orn = state[target]
+        lo, hi = world_aabb(self.points[target], pq_to_pose(pos, orn))
+        pad = m + 0.01  # beyond any collision margin of the shapes
+        path = (lo - pad, hi + np.array([pad, pad, pad + rise_m]))
+        near = [i for i in sorted(state) if i != target
+                and _overlap(path, world_aabb(self.points[i], pq_to_pose(*state[i])))]
+        if not near:
+            return True
+        heights = np.linspace(0.0, rise_m, int(np.ceil(rise_m / (2 * m))) + 1)
+        shape = s.shape_of[target]
+        for i in near:
+            for h in heights:
+                if p.getClosestPoints(bodyA=s.body_of[i], bodyB=-1, distance=m, collisionShapeB=shape,
+                                      collisionShapePositionB=[pos[0], pos[1], pos[2] + float(h)],
+                                      collisionShapeOrientationB=list(orn), physicsClientId=s.cid):
+                    return False
+        return True
+
+    # ------------------------------------------------------------------------------- physics --
+    def _set_state(self, state: dict[int, PQ]) -> None:
+        s = self.sim
+        assert set(state) == set(s.body_of), "the world holds exactly the parcels of the state"
+        for iid, (pos, orn) in sorted(state.items()):
+            p.resetBasePositionAndOrientation(s.body_of[iid], pos, orn, physicsClientId=s.cid)
+            p.resetBaseVelocity(s.body_of[iid], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=s.cid)
+
+    def _others_at_rest(self, target: int) -> bool:
+        ph, s = self.cfg.physics, self.sim
+        lin2, ang2 = ph.rest_linear_mps ** 2, ph.rest_angular_rps ** 2
+        for iid, body in sorted(s.body_of.items()):
+            if iid == target:
+                continue
+            v, w = p.getBaseVelocity(body, physicsClientId=s.cid)
+            if v[0] * v[0] + v[1] * v[1] + v[2] * v[2] >= lin2 or w[0] * w[0] + w[1] * w[1] + w[2] * w[2] >= ang2:
+                return False
+        return True
+
+    def lift(self, state: dict[int, PQ], target: int) -> tuple[Disturbance, dict[int, PQ]]:
+        """Lift ``target`` from the scene made of the parcels in ``state`` (at rest).
+
+        Returns the others' largest motion and their state afterwards (``target`` left out).
+        """
         pk, s = self.cfg.pick, self.sim
-        s.reset()
-        s.build(with_parcels(self.spec, tuple(q for q in self.spec.parcels if q.instance_id in state)),
-                visuals=False, poses=state)
-        s.step(pk.resettle_steps)
-        ref = s.poses()
+        self._set_state(state)
+        if self._path_clear(state, target, pk.lift_height_m):
+            self.skipped += 1
+            return Disturbance(0.0, 0.0), {i: v for i, v in state.items() if i != target}
         body = s.body_of[target]
-        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=s.cid)
+        pos, orn = state[target]
         con = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(pos),
                                  childFrameOrientation=list(orn), physicsClientId=s.cid)
-        for k in range(1, pk.lift_steps + 1):
-            pivot = [pos[0], pos[1], pos[2] + pk.lift_height_m * k / pk.lift_steps]
-            p.changeConstraint(con, jointChildPivot=pivot, jointChildFrameOrientation=list(orn),
-                               maxForce=pk.max_force_n, physicsClientId=s.cid)
+        calm = 0
+        total = pk.lift_steps + pk.hold_steps
+        for k in range(1, total + 1):
+            if k <= pk.lift_steps:
+                pivot = [pos[0], pos[1], pos[2] + pk.lift_height_m * k / pk.lift_steps]
+                p.changeConstraint(con, jointChildPivot=pivot, jointChildFrameOrientation=list(orn),
+                                   maxForce=pk.max_force_n, physicsClientId=s.cid)
             s.step(1)
-        s.step(pk.hold_steps)
-        after = s.poses()
+            if k % CHECK_EVERY == 0 and k < total:
+                if self._others_at_rest(target):
+                    now = self.read()
+                    ahead = pos[2] + pk.lift_height_m - now[target][0][2]  # rise still ahead of the parcel
+                    calm = calm + 1 if self._path_clear(now, target, ahead) else 0
+                    if calm >= self.cfg.physics.rest_checks:
+                        break
+                else:
+                    calm = 0
+        after = self.read()
+        p.removeConstraint(con, physicsClientId=s.cid)
         self.count += 1
-        return disturbance(ref, after, target), {i: T for i, T in after.items() if i != target}
+        return (disturbance(_matrices(state), _matrices(after), target),
+                {i: v for i, v in after.items() if i != target})
+
+    def remove(self, iid: int) -> None:
+        self.sim.remove_parcel(iid)
 
     def close(self) -> None:
         self.sim.close()
 
 
+def _matrices(state: dict[int, PQ]) -> dict[int, np.ndarray]:
+    return {i: pq_to_pose(*v) for i, v in state.items()}
+
+
 def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig) -> PickLabels:
     """Disturbance and safety of lifting each parcel from the settled scene, and a safe pick order.
 
-    pick_order (greedy): from the current scene, try the remaining parcels, those found safe in the
-    last scene first and higher ones first among equals; the first safe lift is taken, that parcel
-    is removed and the others keep the poses the trial left them in. The order stops when no
-    remaining parcel lifts safely or ``pick.max_order_trials`` extra trials are spent.
+    Every first-pass trial starts from the same resettled poses. pick_order (greedy): from the
+    current scene, try the remaining parcels, those found safe in the last scene first and higher
+    ones first among equals; the first safe lift is taken, that parcel is removed and the others
+    keep the poses the trial left them in. The order stops when no remaining parcel lifts safely
+    or ``pick.max_order_trials`` extra trials are spent.
     """
-    trials = _Trials(spec, cfg)
+    trials = _Trials(spec, poses, cfg)
     try:
         ids = [q.instance_id for q in spec.parcels]
-        first: dict[int, tuple[Disturbance, dict[int, np.ndarray]]] = {i: trials.lift(poses, i) for i in ids}
+        start = trials.ref
+        first: dict[int, tuple[Disturbance, dict[int, PQ]]] = {i: trials.lift(start, i) for i in ids}
         dist = {i: first[i][0] for i in ids}
         safe = {i: is_safe(dist[i], cfg) for i in ids}
         order: list[int] = []
         if cfg.pick.pick_order:
-            state = dict(poses)
+            state = dict(start)
             known = dict(first)  # results valid for the current state
             last_safe = dict(safe)
             budget = cfg.pick.max_order_trials
             while state:
-                cands = sorted(state, key=lambda i: (not last_safe.get(i, False), -state[i][2, 3], i))
+                cands = sorted(state, key=lambda i: (not last_safe.get(i, False), -state[i][0][2], i))
                 chosen = None
                 for c in cands:
                     if c not in known:
@@ -123,8 +251,10 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
                 if chosen is None:
                     break
                 order.append(chosen)
+                trials.remove(chosen)
                 state = known[chosen][1]
                 known = {}
-        return PickLabels(disturbance=dist, safe=safe, order=tuple(order), trials=trials.count)
+        return PickLabels(disturbance=dist, safe=safe, order=tuple(order), trials=trials.count,
+                          skipped=trials.skipped)
     finally:
         trials.close()

@@ -25,6 +25,8 @@ from synth.spec import CameraSpec, LightSpec, ParcelSpec, SceneSpec
 
 GRAVITY = -9.81
 FLOOR_RGB = (0.55, 0.55, 0.52)
+FLOOR_HALF_M = 4.0  # the room's floor: a square 8 m across under everything
+MIN_LIGHT_DISTANCE_M, MAX_LIGHT_DISTANCE_M = 1.0, 4.0  # range of the shadow map's light position
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,53 @@ def opengl_matrices(cam: CameraSpec) -> tuple[list[float], list[float]]:
     return view.T.ravel().tolist(), P.T.ravel().tolist()
 
 
+def ground_z(spec: SceneSpec) -> float:
+    """Height of the room's floor: under the lowest support box (the bin's floor and the platform
+    reach below z = 0), never above 0.
+
+    The floor must not share a plane with a support's top face: coplanar visible faces z-fight in
+    the renderer (rows of the grey floor showed through the bin floor and the platform).
+    """
+    return min([0.0, *(b.centre[2] - b.half_extents[2] for b in spec.support.boxes)])
+
+
+def shadow_light_distance(cam: CameraSpec, light_dir, points: np.ndarray, *, margin: float = 0.96,
+                          lo: float = MIN_LIGHT_DISTANCE_M, hi: float = MAX_LIGHT_DISTANCE_M) -> float:
+    """The smallest light distance (m, on a 5 cm grid in [lo, hi]) at which ``points`` (N, 3) lie
+    inside ``margin`` of the shadow map's frame.
+
+    ``ER_TINY_RENDERER`` renders its shadow map from ``lightDirection * lightDistance`` looking at
+    the world origin, through the camera's own projection matrix and at the image's resolution
+    (bullet3 examples/TinyRenderer/TinyRenderer.cpp, ``renderObjectDepth``). A fixed 4 m spread
+    the map over about 5.6 x 4.2 m, about 9 mm per shadow texel: jagged shadow edges several
+    pixels long. Moving the light as close as the scene allows makes the texels finer (about
+    2-3x at 1.5-2 m). Points the map does not cover read its border texel (clamped), so every
+    surface the camera may see has to be inside. The map's depth bias (the renderer's 0.05
+    offset in clip units) shrinks with the distance but stays above 1 cm in light depth at 1.5 m
+    with the default near and far planes, more than the depth change across one texel of a
+    surface lit at 55 degrees from its normal.
+    """
+    _, proj = opengl_matrices(cam)
+    P = np.asarray(proj).reshape(4, 4).T
+    ld = np.asarray(light_dir, dtype=np.float64)
+    ld = ld / np.linalg.norm(ld)
+    X = np.c_[np.asarray(points, dtype=np.float64), np.ones(len(points))]
+    f = -ld
+    s = np.cross(f, [0.0, 0.0, 1.0])
+    s /= np.linalg.norm(s)
+    u = np.cross(s, f)
+    for dist in np.arange(lo, hi + 1e-9, 0.05):
+        eye = ld * dist
+        V = np.eye(4)
+        V[0, :3], V[1, :3], V[2, :3] = s, u, -f
+        V[:3, 3] = [-s @ eye, -u @ eye, f @ eye]
+        clip = X @ (P @ V).T
+        w = clip[:, 3]
+        if (w > cam.near_m).all() and (np.abs(clip[:, :2]) <= margin * w[:, None]).all():
+            return round(float(dist), 2)
+    return float(hi)
+
+
 def decode_segmentation(seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """int32 buffer of ``ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX`` -> (object ids, link ids).
 
@@ -100,6 +149,7 @@ class Simulator:
                                     deterministicOverlappingPairs=1, physicsClientId=self.cid)
         self.body_of: dict[int, int] = {}  # instance id -> body id
         self.iid_of: dict[int, int] = {}  # body id -> instance id
+        self.shape_of: dict[int, int] = {}  # instance id -> collision shape id
         self.static_bodies: list[int] = []
 
     def reset(self) -> None:
@@ -144,9 +194,11 @@ class Simulator:
         c = self.cid
         self.floor_z = spec.support.floor_z
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[4, 4, 0.001], rgbaColor=[*FLOOR_RGB, 1],
-                                  visualFramePosition=[0, 0, -0.001], physicsClientId=c) if visuals else -1
-        floor = p.createMultiBody(0, plane, vis, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[FLOOR_HALF_M, FLOOR_HALF_M, 0.001],
+                                  rgbaColor=[*FLOOR_RGB, 1], visualFramePosition=[0, 0, -0.001],
+                                  physicsClientId=c) if visuals else -1
+        self.ground_z = ground_z(spec)
+        floor = p.createMultiBody(0, plane, vis, basePosition=[0, 0, self.ground_z], physicsClientId=c)
         self.static_bodies.append(floor)
         for b in spec.support.boxes:
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(b.half_extents), physicsClientId=c)
@@ -220,11 +272,13 @@ class Simulator:
             p.changeVisualShape(body, -1, textureUniqueId=tid, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
         self.body_of[ps.instance_id] = body
         self.iid_of[body] = ps.instance_id
+        self.shape_of[ps.instance_id] = col
         return body
 
     def remove_parcel(self, iid: int) -> None:
         body = self.body_of.pop(iid)
         del self.iid_of[body]
+        del self.shape_of[iid]
         p.removeBody(body, physicsClientId=self.cid)
 
     def _write_texture(self, iid: int, rgb: np.ndarray) -> str:
@@ -310,12 +364,34 @@ class Simulator:
         return {iid: tuple(sorted(s)) for iid, s in out.items()}
 
     # ------------------------------------------------------------------------------- rendering --
+    def _shadow_points(self, cam: CameraSpec) -> np.ndarray:
+        """(N, 3) world points the shadow map must cover: the corners of every body's AABB but the
+        floor's, and where the image's corner rays meet the floor (at most ``far_m`` away)."""
+        pts = []
+        floor = self.static_bodies[0] if self.static_bodies else None
+        for body in [*self.static_bodies, *self.iid_of]:
+            if body == floor:
+                continue
+            lo, hi = p.getAABB(body, physicsClientId=self.cid)
+            pts.extend([(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        T = np.asarray(cam.T_world_cam)
+        Kinv = np.linalg.inv(np.asarray(cam.K))
+        for u, v in ((0, 0), (cam.width, 0), (0, cam.height), (cam.width, cam.height)):
+            d = T[:3, :3] @ Kinv @ np.array([u, v, 1.0])
+            d /= np.linalg.norm(d)
+            t = (self.ground_z - T[2, 3]) / d[2] if d[2] < -1e-6 else np.inf
+            pts.append(T[:3, 3] + d * min(t, cam.far_m))
+        return np.asarray(pts, dtype=np.float64)
+
     def render(self, cam: CameraSpec, light: LightSpec | None, *, segmentation: bool = True) -> Render:
         view, proj = opengl_matrices(cam)
         kw = {}
         if light is not None:
+            dist = MAX_LIGHT_DISTANCE_M
+            if light.shadows:
+                dist = shadow_light_distance(cam, light.direction_world, self._shadow_points(cam))
             kw = dict(lightDirection=list(light.direction_world), lightColor=list(light.color),
-                      lightDistance=4.0, shadow=int(light.shadows), lightAmbientCoeff=light.ambient,
+                      lightDistance=dist, shadow=int(light.shadows), lightAmbientCoeff=light.ambient,
                       lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular)
         renderer = p.ER_BULLET_HARDWARE_OPENGL if self._egl is not None else p.ER_TINY_RENDERER
         flags = p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else p.ER_NO_SEGMENTATION_MASK

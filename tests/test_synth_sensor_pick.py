@@ -85,3 +85,30 @@ def test_pick_labels_on_a_stack():
     assert pl.disturbance[3].max_translation_mm < 2.0
     assert pl.disturbance[1].max_translation_mm > 10.0 or pl.disturbance[1].max_rotation_deg > 10.0
     assert pl.order[0] == 3 and set(pl.order) == {1, 2, 3}
+
+
+def test_a_parcel_touching_nobody_is_not_simulated_and_disturbs_nothing():
+    """A box standing alone beside the stack: its lift path meets no other parcel, so it is not
+    simulated and its disturbance is exactly zero; a box touching the stack's side is simulated.
+    Two runs give identical labels (one world per call, the same calls in the same order)."""
+    import sys
+
+    sys.path.insert(0, "tests")
+    from test_synth_sim import _box, _scene
+
+    spec = _scene([_box(1, (0.2, 0.2, 0.1), (-0.11, 0, 0.05)), _box(2, (0.2, 0.2, 0.1), (0.11, 0, 0.05)),
+                   _box(3, (0.4, 0.15, 0.08), (0.0, 0.0, 0.145)), _box(4, (0.1, 0.1, 0.1), (0.5, 0.0, 0.05)),
+                   _box(5, (0.1, 0.1, 0.06), (0.0, 0.152, 0.03))])
+    cfg = load_config("tiny")
+    with Simulator(cfg.physics) as sim:
+        sim.build(spec, visuals=False)
+        sim.settle()
+        poses = sim.poses()
+    pl = pick_labels(spec, poses, cfg)
+    assert pl.disturbance[4].max_translation_mm == 0.0 and pl.disturbance[4].max_rotation_deg == 0.0
+    assert pl.safe[4] and pl.skipped >= 1
+    assert pl.safe[3] and not pl.safe[1] and not pl.safe[2]
+    # Box 5 stands 2 mm from box 2's side, within the margin: simulated (a small, non-zero motion).
+    assert 0.0 < pl.disturbance[5].max_translation_mm < 2.0 and pl.trials >= 4
+    again = pick_labels(spec, poses, cfg)
+    assert again == pl

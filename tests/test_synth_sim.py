@@ -83,3 +83,43 @@ def test_segmentation_decoding_keeps_int32_ids():
     seg = np.array([[-1, 5, 5 + (1 << 24), 70000 + (3 << 24)]], np.int32)
     obj, link = decode_segmentation(seg)
     assert obj.tolist() == [[-1, 5, 5, 70000]] and link.tolist() == [[-1, -1, 0, 2]]
+
+
+@pytest.mark.parametrize("layout", ["bin", "pile"])
+def test_floor_never_shows_through_a_support(layout):
+    """The room's floor lies under the lowest support box, so no support top shares its plane: the
+    bin floor and the platform reach z < 0, and coplanar faces z-fight in the renderer (rows of
+    floor pixels used to show through them)."""
+    from synth.sim import ground_z
+    from synth.spec import sample_scene_spec, with_parcels
+
+    cfg = load_config("default", overrides={"layout.shares": {layout: 1.0}, "image.width": 320,
+                                            "image.height": 240})
+    spec = with_parcels(sample_scene_spec(cfg, np.random.default_rng(3)), ())
+    assert ground_z(spec) <= min(b.centre[2] - b.half_extents[2] for b in spec.support.boxes) + 1e-12
+    with Simulator(cfg.physics) as sim:
+        sim.build(spec)
+        r = sim.render(spec.camera, spec.light)
+        floor = sim.static_bodies[0]
+    # Pixels whose ray meets the workspace (shrunk by 3 cm) at the support's surface height.
+    K, T = np.asarray(spec.camera.K), np.asarray(spec.camera.T_world_cam)
+    v, u = np.mgrid[0:r.object_ids.shape[0], 0:r.object_ids.shape[1]]
+    d = np.einsum("ij,hwj->hwi", T[:3, :3] @ np.linalg.inv(K), np.stack([u, v, np.ones_like(u)], -1).astype(float))
+    t = (spec.support.floor_z - T[2, 3]) / d[..., 2]
+    x, y = T[0, 3] + t * d[..., 0], T[1, 3] + t * d[..., 1]
+    (x0, y0), (x1, y1) = spec.support.workspace_min, spec.support.workspace_max
+    inside = (x > x0 + 0.03) & (x < x1 - 0.03) & (y > y0 + 0.03) & (y < y1 - 0.03)
+    assert inside.sum() > 1000
+    assert (r.object_ids[inside] == floor).sum() == 0
+
+
+def test_shadow_light_is_as_close_as_the_points_allow():
+    from synth.sim import MAX_LIGHT_DISTANCE_M, shadow_light_distance
+
+    spec = _scene([], width=320, height=240)
+    light = (0.3, -0.2, 0.9)
+    small = np.array([[x, y, z] for x in (-0.2, 0.2) for y in (-0.2, 0.2) for z in (0.0, 0.1)])
+    near = shadow_light_distance(spec.camera, light, small)
+    far = shadow_light_distance(spec.camera, light, small * 4)
+    assert near < far <= MAX_LIGHT_DISTANCE_M
+    assert shadow_light_distance(spec.camera, light, small * 100) == MAX_LIGHT_DISTANCE_M

@@ -71,6 +71,7 @@ pick:
   lift_steps: 48
   hold_steps: 24
   resettle_steps: 24
+  solver_iterations: 15   # in the lift trials' world only (20 settle the scene)
   max_force_n: 300.0
   max_translation_mm: 10.0
   max_rotation_deg: 10.0
