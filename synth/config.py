@@ -12,15 +12,13 @@ manifest and hashes it.
 from __future__ import annotations
 
 import dataclasses
-import math
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union, get_args, get_origin
+from typing import Any
 
 import yaml
 
+from parceldata import records
 from parceldata.errors import ConfigError
 from parceldata.schema import CATEGORIES
 
@@ -192,6 +190,8 @@ def load_config(preset: str | None = None, file: str | Path | None = None,
     if overrides:
         _merge(data, _expand_dotted(overrides), "overrides", "")
     src = str(file) if file is not None else (f"preset {preset}" if preset else "preset default")
+    if overrides:
+        src += " with overrides"
     cfg = _build(GeneratorConfig, data, src, "")
     _check(cfg, src)
     return cfg
@@ -199,15 +199,7 @@ def load_config(preset: str | None = None, file: str | Path | None = None,
 
 def config_to_dict(cfg: GeneratorConfig) -> dict:
     """The fully resolved config as JSON types (tuples become lists)."""
-    def conv(v: Any) -> Any:
-        if dataclasses.is_dataclass(v):
-            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
-        if isinstance(v, (tuple, list)):
-            return [conv(x) for x in v]
-        if isinstance(v, dict):
-            return {str(k): conv(x) for k, x in v.items()}
-        return v
-    return conv(cfg)
+    return records.to_dict(cfg)
 
 
 def config_from_dict(data: dict, *, source: str = "config") -> GeneratorConfig:
@@ -263,59 +255,21 @@ def _merge(dst: dict, src: dict, source: str, prefix: str) -> None:
 
 
 def _build(tp: Any, value: Any, source: str, key: str) -> Any:
-    """Type-checked construction; refuses unknown keys, naming the dotted key and the source."""
-    origin = get_origin(tp)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise ConfigError(f"expected a mapping, got {value!r:.60}", file=source, field=key or "config")
-        fields = {f.name: f for f in dataclasses.fields(tp)}
-        unknown = sorted(set(value) - set(fields))
-        if unknown:
-            bad = f"{key}.{unknown[0]}" if key else str(unknown[0])
-            raise ConfigError(f"unknown key (known here: {', '.join(fields)})", file=source, field=bad)
-        hints = typing.get_type_hints(tp)
-        kwargs = {name: _build(hints[name], value[name], source, f"{key}.{name}" if key else name)
-                  for name in fields if name in value}
-        return tp(**kwargs)
-    if origin in (Union, types.UnionType):
-        args = get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)][0]
-        return _build(inner, value, source, key)
-    if origin is tuple:
-        args = get_args(tp)
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise ConfigError(f"expected a list of {len(args)} values, got {value!r:.60}",
-                              file=source, field=key)
-        out = tuple(_build(a, v, source, f"{key}[{i}]")
-                    for i, (a, v) in enumerate(zip(args, value, strict=True)))
-        if len(out) == 2 and all(isinstance(x, (int, float)) for x in out) and out[0] > out[1]:
-            raise ConfigError(f"range [{out[0]}, {out[1]}] has its minimum above its maximum",
-                              file=source, field=key)
-        return out
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"expected a mapping, got {value!r:.60}", file=source, field=key)
-        _, vt = get_args(tp)
-        return {str(k): _build(vt, v, source, f"{key}.{k}") for k, v in value.items()}
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"expected true or false, got {value!r:.60}", file=source, field=key)
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"expected an integer, got {value!r:.60}", file=source, field=key)
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"expected a finite number, got {value!r:.60}", file=source, field=key)
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"expected a string, got {value!r:.60}", file=source, field=key)
-        return value
-    raise TypeError(f"unsupported config annotation {tp!r} at {key}")
+    """Type-checked construction through the project's one strict converter
+    (:func:`parceldata.records.from_dict`): unknown keys, wrong types and non-finite numbers raise
+    ConfigError naming the dotted key and the source. Ranges ``[min, max]`` must be ordered."""
+    obj = records.from_dict(tp, value, file=source, path=key, error=ConfigError)
+    _check_ranges(obj, source, key)
+    return obj
+
+
+def _check_ranges(obj: Any, source: str, key: str) -> None:
+    if dataclasses.is_dataclass(obj):
+        for f in dataclasses.fields(obj):
+            _check_ranges(getattr(obj, f.name), source, f"{key}.{f.name}" if key else f.name)
+    elif isinstance(obj, tuple) and len(obj) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in obj) and obj[0] > obj[1]:
+        raise ConfigError(f"range [{obj[0]}, {obj[1]}] has its minimum above its maximum", file=source, field=key)
 
 
 def _check(cfg: GeneratorConfig, source: str) -> None:
