@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -32,3 +33,45 @@ def progress(items: Iterable[T], *, total: int | None = None, desc: str = "", un
 def not_available(name: str, issue: str) -> int:
     print(f"parceldata {name}: not available yet in this version ({issue}).", file=sys.stderr)
     return 2
+
+
+_VERSIONED = ("parceldata", "numpy", "opencv-python-headless", "pycocotools", "pybullet", "trimesh",
+              "albumentations", "torch", "torchvision", "rerun-sdk", "pandas")
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages whose behaviour shapes our outputs."""
+    from importlib import metadata
+
+    out = {}
+    for name in _VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def write_run_record(target: Path, args: argparse.Namespace, extra: dict | None = None) -> Path:
+    """Record the resolved options and package versions next to an output (atomically).
+
+    ``target`` a folder -> ``target/run.yaml``; a file -> ``<file>.run.yaml`` beside it. The record
+    holds no timestamp, so re-running the same command rewrites the same bytes.
+    """
+    import platform
+
+    import yaml
+
+    from parceldata import io
+
+    target = Path(target)
+    path = target / "run.yaml" if target.is_dir() else target.with_name(target.name + ".run.yaml")
+    options = {k: (str(v) if isinstance(v, Path) else [str(x) if isinstance(x, Path) else x for x in v]
+                   if isinstance(v, list) else v)
+               for k, v in sorted(vars(args).items()) if not k.startswith("_") and k not in ("debug",)}
+    record = {"command": f"parceldata {getattr(args, 'command', '')}".strip(), "options": options,
+              "python": platform.python_version(), "packages": package_versions()}
+    if extra:
+        record.update(extra)
+    io.atomic_write_bytes(path, yaml.safe_dump(record, sort_keys=False, allow_unicode=False).encode())
+    return path

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from parceldata.cli._common import add_command, progress
+from parceldata.cli._common import add_command, progress, write_run_record
 from parceldata.errors import ConfigError
 
 EXAMPLE = """\
@@ -169,5 +169,6 @@ def run(args: argparse.Namespace) -> int:
         print("counted: " + ", ".join(f"{k}={v}" for k, v in res.counts.items()))
     if args.out is not None:
         io.atomic_write_json(args.out, res.metrics)
+        write_run_record(args.out, args)
         print(f"wrote {args.out}", file=sys.stderr)
     return 0

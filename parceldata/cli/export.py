@@ -7,7 +7,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from parceldata.cli._common import add_command
+from parceldata.cli._common import add_command, write_run_record
 from parceldata.errors import ParcelDataError
 
 # format -> module in parceldata.exporters exposing export(root, out, **options) -> dict summary
@@ -37,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
     if args.format == "yolo":
         options["task"] = args.task
     summary = mod.export(args.dir, args.out, **options)
+    write_run_record(Path(summary.get("file", args.out)), args)
     print(f"wrote {args.format} export to {args.out}: " + ", ".join(f"{k} {v}" for k, v in summary.items()),
           file=sys.stdout)
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from parceldata.cli._common import add_command
+from parceldata.cli._common import add_command, write_run_record
 from parceldata.schema import CATEGORIES, SPLITS
 
 EXAMPLE = """parceldata import masks --rgb cap/rgb.png --depth cap/depth.png --masks 'cap/masks/*.png' \\
@@ -89,5 +89,6 @@ def run(args: argparse.Namespace) -> int:
         summary = masks.import_masks(args.out, rgb=args.rgb, masks=args.masks, depth=args.depth,
                                      depth_scale=scale or 0.001, category=args.category, **kw)
     print(f"imported {args.format} into {args.out}: " + ", ".join(f"{k} {v}" for k, v in summary.items()))
+    write_run_record(args.out, args)
     print(f"next: parceldata validate {args.out}")
     return 0

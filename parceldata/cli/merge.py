@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from parceldata.cli._common import add_command
+from parceldata.cli._common import add_command, write_run_record
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -25,5 +25,6 @@ def run(args: argparse.Namespace) -> int:
     if len(args.dirs) < 2:
         raise ParcelDataError("merge needs at least two datasets", field="dirs")
     s = merge_datasets(args.dirs, args.out, allow_category_mismatch=args.allow_category_mismatch)
+    write_run_record(args.out, args)
     print(f"merged {s['sources']} datasets into {args.out}: {s['scenes']} scenes, {s['parcels']} parcels")
     return 0

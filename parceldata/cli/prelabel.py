@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from parceldata.cli._common import add_command, progress
+from parceldata.cli._common import add_command, progress, write_run_record
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -126,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
                  "T_world_cam": None if cam.T_world_cam is None else [list(r) for r in cam.T_world_cam],
                  "depth_file": depth_rel}
         atomic_write_json(out / f"{sid}.json", lm.document(f"{sid}.png", cam.width, cam.height, shapes, extra))
+    write_run_record(args.out, args)
     print(f"wrote {len(scenes)} Labelme files to {args.out}: {kept} predictions kept, {dropped} below "
           f"--min-score {args.min_score}")
     print(f"next: labelme {args.out}  (correct), then: parceldata import labelme {args.out} --out DIR")

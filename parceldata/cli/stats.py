@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from parceldata.cli._common import add_command
+from parceldata.cli._common import add_command, write_run_record
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -23,5 +23,6 @@ def run(args: argparse.Namespace) -> int:
 
     res = write_stats(args.dir, args.out, args.split)
     print(res["files"][0].read_text(), end="")
-    print("wrote " + ", ".join(str(f) for f in res["files"]))
+    record = write_run_record(res["files"][0].parent, args)
+    print("wrote " + ", ".join(str(f) for f in [*res["files"], record]))
     return 0
