@@ -73,19 +73,23 @@ class _SceneDataset(Dataset):
         return len(self.ids)
 
 
-class DetectionDataset(_SceneDataset):
-    """Item: ``(image (C, H, W) float32, target)`` with target keys ``boxes`` (N, 4) xyxy pixel edges,
-    ``labels`` (N,) int64 category ids 1..4, ``masks`` (N, H, W) uint8 visible masks, ``keypoints``
-    (N, 4, 3) (u, v, visibility), ``instance_ids`` (N,), ``image_id`` (1-based, as in the COCO export).
-
-    Parcels with no visible pixel are left out (and those a crop or flip pushes out of the image).
-    """
+class _AugmentedSceneDataset(_SceneDataset):
+    """Whole-scene samples with an optional augmentation pipeline reseeded per sample."""
 
     def __init__(self, root: str | Path, split: str | None = None, *, modality: str = "rgb",
                  augment: transforms.AugmentConfig | None = None, train: bool = False, seed: int = 0) -> None:
         super().__init__(root, split, modality)
         self.pipeline = transforms.build_pipeline(augment, train=train) if augment else None
         self.seed = seed
+
+
+class DetectionDataset(_AugmentedSceneDataset):
+    """Item: ``(image (C, H, W) float32, target)`` with target keys ``boxes`` (N, 4) xyxy pixel edges,
+    ``labels`` (N,) int64 category ids 1..4, ``masks`` (N, H, W) uint8 visible masks, ``keypoints``
+    (N, 4, 3) (u, v, visibility), ``instance_ids`` (N,), ``image_id`` (1-based, as in the COCO export).
+
+    Parcels with no visible pixel are left out (and those a crop or flip pushes out of the image).
+    """
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         scene, a, depth_m = self._load(i)
@@ -127,16 +131,10 @@ def _mask_box(m: np.ndarray) -> tuple[float, float, float, float]:
     return (x, y, x + w, y + h)
 
 
-class RegionsDataset(_SceneDataset):
+class RegionsDataset(_AugmentedSceneDataset):
     """Item: ``(image (C, H, W), target)`` with ``regions`` (H, W) int64 in {0, 1, 2}, ``occlusion``
     (H, W) float32 holding each parcel's occlusion degree on its visible pixels (0 on background and
     where it is absent), and ``occlusion_valid`` (H, W) bool marking where it is defined."""
-
-    def __init__(self, root: str | Path, split: str | None = None, *, modality: str = "rgb",
-                 augment: transforms.AugmentConfig | None = None, train: bool = False, seed: int = 0) -> None:
-        super().__init__(root, split, modality)
-        self.pipeline = transforms.build_pipeline(augment, train=train) if augment else None
-        self.seed = seed
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         scene, a, depth_m = self._load(i)
