@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from parceldata import camera, io, masks, transforms
+from parceldata import camera, io, labels, masks, transforms
 from parceldata.errors import ParcelDataError
 from parceldata.schema import CATEGORIES, Scene
 
@@ -105,6 +105,10 @@ class DetectionDataset(_AugmentedSceneDataset):
                                    depth=depth_m, masks=vis, boxes=boxes, keypoints=kps[:, :, :2])
             rgb, depth_m, vis = out["image"], out.get("depth"), out["masks"]
             kps = np.concatenate([out["keypoints"], kps[:, :, 2:]], axis=2)
+            # A flip mirrors P1..P4; restore the canonical order (datasets/README.md, "Keypoints").
+            for j in range(len(kps)):
+                if np.ptp(kps[j, :, 0]) + np.ptp(kps[j, :, 1]) > 1e-6:
+                    kps[j] = kps[j][labels.corner_order(kps[j, :, :2])]
             # A box kept by albumentations but whose mask vanished is dropped; boxes follow the masks.
             boxes = np.array([_mask_box(m) for m in vis], np.float64).reshape(-1, 4)
             h, w = rgb.shape[:2]

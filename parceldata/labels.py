@@ -71,25 +71,30 @@ def order_corners(corners: np.ndarray) -> np.ndarray:
     (for a horizontal edge: the upper one).
     """
     c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
+    return c[corner_order(c)]
+
+
+def corner_order(corners: np.ndarray) -> np.ndarray:
+    """The permutation (4,) of :func:`order_corners`: ``corners[corner_order(corners)]`` is P1..P4.
+
+    Used to restore the canonical order after an augmentation (a flip mirrors it)."""
+    c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
     centre = c.mean(axis=0)
-    ang = np.arctan2(c[:, 1] - centre[1], c[:, 0] - centre[0])
-    c = c[np.argsort(ang)]  # round the polygon
-    e01, e12 = np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1])
-    if e12 > e01 + 1e-9:
-        c = np.roll(c, -1, axis=0)  # make c0->c1 a long edge
-    d = c[1] - c[0]
+    idx = np.argsort(np.arctan2(c[:, 1] - centre[1], c[:, 0] - centre[0]), kind="stable")  # round the polygon
+    if np.linalg.norm(c[idx[2]] - c[idx[1]]) > np.linalg.norm(c[idx[1]] - c[idx[0]]) + 1e-9:
+        idx = np.roll(idx, -1)  # make idx0 -> idx1 a long edge
+    d = c[idx[1]] - c[idx[0]]
     d = d / max(np.linalg.norm(d), 1e-12)
     if d[0] < -1e-9 or (abs(d[0]) <= 1e-9 and d[1] < 0):
         d = -d
     n = np.array([-d[1], d[0]])
-    edges = [(c[0], c[1]), (c[3], c[2])]  # the two long edges, as point pairs
-    first = min(edges, key=lambda e: float((e[0] + e[1]) @ n))
-    other = edges[1] if first is edges[0] else edges[0]
-    p1, p2 = (first if float((first[1] - first[0]) @ d) > 0 else first[::-1])
+    edges = [(idx[0], idx[1]), (idx[3], idx[2])]  # the two long edges, as index pairs
+    first = min(edges, key=lambda e: float((c[e[0]] + c[e[1]]) @ n))
+    other = edges[1] if first == edges[0] else edges[0]
+    i1, i2 = first if float((c[first[1]] - c[first[0]]) @ d) > 0 else first[::-1]
     # P4 is the corner of the other long edge adjacent to P1.
-    q = other if np.linalg.norm(other[0] - p1) < np.linalg.norm(other[1] - p1) else other[::-1]
-    p4, p3 = q
-    return np.stack([p1, p2, p3, p4])
+    i4, i3 = other if np.linalg.norm(c[other[0]] - c[i1]) < np.linalg.norm(c[other[1]] - c[i1]) else other[::-1]
+    return np.array([i1, i2, i3, i4])
 
 
 def picking_rectangle_3d(face_corners: np.ndarray, scale: float) -> np.ndarray:

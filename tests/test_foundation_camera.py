@@ -100,3 +100,17 @@ def test_occlusion_degree_and_regions():
     inst[:3] = 1
     reg = labels.regions_map(inst, {1: visible})
     assert reg[0, 0] == 2 and reg[1, 0] == 1 and reg[3, 0] == 0 and reg[2, 2] == 2
+
+
+def test_corner_order_is_a_permutation_and_restores_order_after_a_flip():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        w, h, a = rng.uniform(5, 40), rng.uniform(5, 40), rng.uniform(-np.pi, np.pi)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        rect = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) / 2 @ R.T + rng.uniform(50, 100, 2)
+        ordered = labels.order_corners(rng.permutation(rect))
+        perm = labels.corner_order(ordered)
+        assert sorted(perm.tolist()) == [0, 1, 2, 3] and perm.tolist() == [0, 1, 2, 3]
+        mirrored = ordered * [-1, 1] + [200, 0]  # a horizontal flip
+        np.testing.assert_allclose(mirrored[labels.corner_order(mirrored)], labels.order_corners(mirrored))
+        np.testing.assert_allclose(mirrored[labels.corner_order(mirrored)], mirrored[[1, 0, 3, 2]], atol=1e-9)

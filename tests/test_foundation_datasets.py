@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from parceldata import transforms
+from parceldata import labels, transforms
 from parceldata.datasets import (
     DetectionDataset,
     KeypointPoseDataset,
@@ -55,8 +55,15 @@ def test_hflip_moves_keypoints_boxes_and_masks_together(toy_dataset):
     w = img0.shape[-1]
     assert torch.allclose(t1["boxes"][:, 0], w - t0["boxes"][:, 2]) and torch.allclose(t1["boxes"][:, 2],
                                                                                         w - t0["boxes"][:, 0])
-    vis = t0["keypoints"][..., 2] == 2
-    assert torch.allclose(t1["keypoints"][..., 0][vis], (w - 1) - t0["keypoints"][..., 0][vis], atol=1e-4)
+    # Mirrored keypoints come back in the canonical order: P1<->P2 and P4<->P3 swap places.
+    flip_idx = [1, 0, 3, 2]
+    k0, k1 = t0["keypoints"], t1["keypoints"]
+    assert torch.allclose(k1[:, :, 0], (w - 1) - k0[:, flip_idx, 0], atol=1e-4)
+    assert torch.allclose(k1[:, :, 1], k0[:, flip_idx, 1], atol=1e-4)
+    assert torch.equal(k1[:, :, 2], k0[:, flip_idx, 2])
+    for kp in k1:
+        np.testing.assert_allclose(labels.order_corners(kp[:, :2].numpy()), kp[:, :2].numpy(), atol=1e-4)
+    vis = k1[..., 2] == 2
     # A visible keypoint still lies on its parcel's mask after the flip.
     for i in range(len(t1["labels"])):
         for k in range(4):
