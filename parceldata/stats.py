@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from parceldata import io
+from parceldata.progress import progress
 from parceldata.schema import CATEGORIES
 
 OCC_BINS = np.linspace(0.0, 1.0, 11)
@@ -23,7 +24,7 @@ def collect(root: str | Path, split: str | None = None) -> tuple[pd.DataFrame, p
     """
     ds = io.Dataset(root)
     prow, srow = [], []
-    for sid in (ds.split(split) if split else ds.scene_ids):
+    for sid in progress(ds.split(split) if split else ds.scene_ids, desc="stats", unit="scene"):
         s = ds.scene(sid)
         for p in s.parcels:
             prow.append({"scene_id": sid, "split": s.split, "category": p.category, "area": p.area,

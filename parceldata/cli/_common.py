@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import TypeVar
 
-T = TypeVar("T")
+from parceldata.progress import progress  # noqa: F401 - re-exported for the commands
 
 
 def add_command(sub: argparse._SubParsersAction, name: str, help: str, example: str,
@@ -17,17 +15,6 @@ def add_command(sub: argparse._SubParsersAction, name: str, help: str, example: 
     return sub.add_parser(name, help=help, description=description or help,
                           epilog="example:\n" + "\n".join(f"  {line}" for line in example.strip().splitlines()),
                           formatter_class=argparse.RawDescriptionHelpFormatter)
-
-
-def progress(items: Iterable[T], *, total: int | None = None, desc: str = "", unit: str = "it",
-             disable: bool | None = None) -> Iterator[T]:
-    """A tqdm progress bar on stderr (rate and ETA), off when stderr is not a terminal unless forced."""
-    from tqdm import tqdm
-
-    if disable is None:
-        disable = not sys.stderr.isatty()
-    return iter(tqdm(items, total=total, desc=desc, unit=unit, disable=disable, dynamic_ncols=True,
-                     file=sys.stderr))
 
 
 def not_available(name: str, issue: str) -> int:

@@ -12,6 +12,7 @@ import numpy as np
 
 from parceldata import io
 from parceldata.errors import ParcelDataError
+from parceldata.progress import progress
 from parceldata.schema import Scene
 
 MARKER = ".parceldata-export"
@@ -38,7 +39,7 @@ def scenes(root: str | Path, split: str | None) -> Iterator[tuple[io.Dataset, st
     ds = io.Dataset(root)
     names = [split] if split else sorted(ds.manifest.splits, key=io._split_key)
     for name in names:
-        for sid in ds.split(name):
+        for sid in progress(ds.split(name), desc=f"export {name}", unit="scene"):
             yield ds, name, ds.scene(sid)
 
 

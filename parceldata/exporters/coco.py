@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from parceldata import geometry, io, masks
+from parceldata.progress import progress
 from parceldata.schema import CATEGORIES, KEYPOINT_NAMES, KEYPOINT_SKELETON, Parcel, Scene
 
 
@@ -86,7 +87,7 @@ def build_coco(dataset: io.Dataset, split: str | None = None) -> dict[str, Any]:
     ids = dataset.split(split) if split else dataset.scene_ids
     image_ids = image_id_map(dataset)
     images, anns, skipped = [], [], 0
-    for sid in ids:
+    for sid in progress(ids, desc="export coco", unit="scene"):
         image_id = image_ids[sid]
         scene = dataset.scene(sid)
         images.append(image_json(image_id, scene))

@@ -21,6 +21,7 @@ from pycocotools import mask as mask_utils
 from parceldata.errors import AnnotationError
 from parceldata.importers import common
 from parceldata.importers.common import Annotated, Capture, check_type, need
+from parceldata.progress import progress
 
 
 def _rle_string_counts(s: str) -> list[int]:
@@ -163,7 +164,7 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
                               field="annotations")
     writer = common.ImportWriter(out, importer="coco", options=options, seed=seed, split=split, append=append)
     crowd = 0
-    for i, im in enumerate(imgs):
+    for i, im in progress(list(enumerate(imgs)), desc="import coco", unit="image"):
         f = f"images[{i}]"
         iid = im["id"]
         fname = need(im, "file_name", str, file=path, field=f"{f}.file_name")

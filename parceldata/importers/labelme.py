@@ -26,6 +26,7 @@ from parceldata.derive import polygon_mask
 from parceldata.errors import AnnotationError
 from parceldata.importers import common
 from parceldata.importers.common import Annotated, Capture, check_type, need, points_array
+from parceldata.progress import progress
 
 FACE_LABELS = ("face", "sorting_face")
 AMODAL_LABELS = ("amodal",)
@@ -208,7 +209,7 @@ def import_dir(src: str | Path, out: str | Path, *, label_map: dict[str, str] | 
                "depth_scale": depth_scale, "T_world_cam": None if T_world_cam is None else str(T_world_cam)}
     writer = common.ImportWriter(out, importer="labelme", options=options, seed=seed, split=split, append=append)
     skipped = not_labelme = 0
-    for path in files:
+    for path in progress(files, desc="import labelme", unit="file"):
         got = read_capture(path, src, scene_id=writer.new_scene_id(path.stem), label_map=label_map or {},
                            depth_dir=Path(depth_dir) if depth_dir else None, K=K, K_size=K_size,
                            depth_scale=depth_scale, T_world_cam=T)

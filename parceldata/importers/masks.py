@@ -23,6 +23,7 @@ import numpy as np
 from parceldata.errors import AnnotationError, ParcelDataError
 from parceldata.importers import common
 from parceldata.importers.common import Annotated, Capture
+from parceldata.progress import progress
 from parceldata.schema import CATEGORIES
 
 
@@ -114,7 +115,7 @@ def import_masks(out: str | Path, *, rgb: str, masks: str, intrinsics: str | Pat
                "T_world_cam": None if T_world_cam is None else str(T_world_cam), "label_map": label_map or {},
                "category": category}
     writer = common.ImportWriter(out, importer="masks", options=options, seed=seed, split=split, append=append)
-    for f in rgb_files:
+    for f in progress(rgb_files, desc="import masks", unit="capture"):
         stem = f.stem
         mask_files = _expand(masks, stem)
         mask_files = [m for m in mask_files if m.resolve() != f.resolve()]

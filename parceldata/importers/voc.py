@@ -20,6 +20,7 @@ import numpy as np
 from parceldata.errors import AnnotationError
 from parceldata.importers import common
 from parceldata.importers.common import Annotated, Capture
+from parceldata.progress import progress
 
 
 def _text(el: ET.Element, tag: str, *, file: Path, field: str, required: bool = True) -> str | None:
@@ -136,7 +137,7 @@ def import_dir(src: str | Path, out: str | Path, *, images: str | Path | None = 
                "intrinsics": None if intrinsics is None else str(intrinsics), "depth_scale": depth_scale,
                "T_world_cam": None if T_world_cam is None else str(T_world_cam)}
     writer = common.ImportWriter(out, importer="voc", options=options, seed=seed, split=split, append=append)
-    for path in files:
+    for path in progress(files, desc="import voc", unit="file"):
         cap = read_capture(path, root, images_dir, scene_id=writer.new_scene_id(path.stem),
                            label_map=label_map or {}, depth_dir=Path(depth_dir) if depth_dir else None, K=K,
                            K_size=K_size, depth_scale=depth_scale, T_world_cam=T)
