@@ -44,18 +44,20 @@ class SettleResult:
     at_rest: bool
 
 
-def opengl_matrices(cam: CameraSpec) -> tuple[list[float], list[float]]:
+def opengl_matrices(cam: CameraSpec, *, renderer: str = "tiny") -> tuple[list[float], list[float]]:
     """PyBullet view and projection matrices (column-major) for an OpenCV camera.
 
     ``ER_TINY_RENDERER`` samples its pixel (r, c) at the viewport point that a plain OpenGL
     projection puts at (u, v) = (c - 1/2, r + 1/2) (measured: with the principal point shifted by
     (-1/2, +1/2) here, the rendered mask of a box equals its exactly projected triangles,
     tests/test_synth_sim.py). The shift makes pixel (r, c) show the ray through (u, v) = (c, r),
-    the convention of ``parceldata.camera``.
+    the convention of ``parceldata.camera``. Hardware OpenGL (``renderer="egl"``) samples at pixel
+    centres, so it needs no shift (measured the same way: with the shift, 4 % of a box's pixels
+    were off).
     """
     K = np.asarray(cam.K)
     W, H, n, f = cam.width, cam.height, cam.near_m, cam.far_m
-    cx, cy = K[0, 2] - 0.5, K[1, 2] + 0.5
+    cx, cy = (K[0, 2] - 0.5, K[1, 2] + 0.5) if renderer == "tiny" else (K[0, 2], K[1, 2])
     T_world_gl = np.asarray(cam.T_world_cam) @ np.diag([1.0, -1.0, -1.0, 1.0])
     view = np.linalg.inv(T_world_gl)
     P = np.zeros((4, 4))
@@ -253,7 +255,12 @@ class Simulator:
             # A convex hull of the pillow mesh: bullet's mesh collision for dynamic bodies is convex.
             col = p.createCollisionShape(p.GEOM_MESH, vertices=geo.collision_vertices().tolist(), physicsClientId=c)
         vis = -1
-        if visuals:
+        if visuals and self._egl is not None:
+            # The EGL plugin draws no mesh given as vertices ("issue extracting mesh from COLLADA/STL
+            # file", pybullet 3.2.7): the parcel would be invisible. It loads the same mesh from a file.
+            vis = p.createVisualShape(p.GEOM_MESH, fileName=self._write_obj(ps.instance_id, geo.mesh),
+                                      physicsClientId=c)
+        elif visuals:
             m = geo.mesh
             vis = p.createVisualShape(p.GEOM_MESH, vertices=m.vertices.tolist(), indices=m.faces.ravel().tolist(),
                                       uvs=m.uvs.tolist(), normals=m.normals.tolist(), physicsClientId=c)
@@ -287,6 +294,19 @@ class Simulator:
             self._tmp = tempfile.TemporaryDirectory(prefix="parceldata-tex-")
         path = os.path.join(self._tmp.name, f"parcel{iid}.png")
         cv2.imwrite(path, rgb[:, :, ::-1])
+        return path
+
+    def _write_obj(self, iid: int, m: assets.MeshData) -> str:
+        """The visual mesh as a Wavefront OBJ (positions, UVs, normals; one index per vertex)."""
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="parceldata-tex-")
+        path = os.path.join(self._tmp.name, f"parcel{iid}.obj")
+        lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in m.vertices]
+        lines += [f"vt {u:.9g} {v:.9g}" for u, v in m.uvs]
+        lines += [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in m.normals]
+        lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in (m.faces.astype(np.int64) + 1)]
+        with open(path, "w", encoding="ascii") as fh:
+            fh.write("\n".join(lines) + "\n")
         return path
 
     # -------------------------------------------------------------------------------- physics ---
@@ -384,7 +404,7 @@ class Simulator:
         return np.asarray(pts, dtype=np.float64)
 
     def render(self, cam: CameraSpec, light: LightSpec | None, *, segmentation: bool = True) -> Render:
-        view, proj = opengl_matrices(cam)
+        view, proj = opengl_matrices(cam, renderer="egl" if self._egl is not None else "tiny")
         kw = {}
         if light is not None:
             dist = MAX_LIGHT_DISTANCE_M

@@ -1,0 +1,65 @@
+"""Review of synth/: regression tests for defects found in the generator (one test per defect)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from parceldata import camera as cam
+from parceldata.errors import ConfigError
+from synth import assets
+from synth.config import load_config
+from synth.labelling import rasterize_triangles
+from synth.sim import Simulator
+from synth.spec import CameraSpec, ParcelSpec, SceneSpec, ShapeSpec, SupportSpec, TextureSpec, sample_light
+
+TEX = TextureSpec(seed=1, material="cardboard", base_rgb=(0.7, 0.5, 0.3), tape=False, tape_rgb=(1, 1, 1),
+                  label=True, logo=False, logo_rgb=(1, 0, 0))
+
+
+def _box(iid, size, pos, quat=(0, 0, 0, 1)):
+    return ParcelSpec(instance_id=iid, category="box", shape=ShapeSpec("box", size), texture=TEX, mass_kg=1.0,
+                      friction=0.6, restitution=0.0, position=pos, quaternion_xyzw=quat)
+
+
+def _scene(parcels, width=160, height=120, tilt=0.0):
+    K = cam.intrinsics_from_fov(width, height, 45.0)
+    T = cam.look_at(np.array([0.3 * np.sin(np.radians(tilt)), 0.0, 0.3 * np.cos(np.radians(tilt))]) * 3,
+                    np.zeros(3), up=(1.0, 0.0, 0.0))
+    c = CameraSpec(model="custom", K=tuple(map(tuple, K)), width=width, height=height,
+                   T_world_cam=tuple(map(tuple, T)), tilt_deg=tilt, near_m=0.05, far_m=5.0)
+    support = SupportSpec("platform", (), 0.0, (-1.0, -1.0), (1.0, 1.0), 0.0)
+    light = sample_light(load_config("tiny"), np.random.default_rng(0))
+    return SceneSpec("pile", "default", support, tuple(parcels), c, light, 0.0)
+
+
+def _egl_simulator(physics) -> Simulator:
+    try:
+        return Simulator(physics, renderer="egl")
+    except ConfigError:
+        pytest.skip("the EGL renderer plugin does not load on this machine")
+
+
+@pytest.mark.parametrize("tilt", [0.0, 30.0])
+def test_egl_render_shows_parcels_and_agrees_with_exact_projection(tilt):
+    """renderer: egl drew no parcel at all (the EGL plugin ignores meshes given as vertices), and
+    the tiny renderer's half-pixel shift misaligned its pixels; now its mask equals the exact
+    projection, as the tiny renderer's does."""
+    q = (0.0, 0.0, np.sin(0.3), np.cos(0.3))
+    spec = _scene([_box(7, (0.3, 0.2, 0.1), (0.02, -0.03, 0.05), q)], tilt=tilt)
+    with _egl_simulator(load_config("tiny").physics) as sim:
+        sim.build(spec, texture_px=32)
+        r = sim.render(spec.camera, spec.light)
+        T = sim.poses()[7]
+    K = np.asarray(spec.camera.K)
+    T_cp = cam.invert(np.asarray(spec.camera.T_world_cam)) @ T
+    g = assets.geometry(spec.parcels[0].shape)
+    uv = cam.project(cam.transform(T_cp, g.all_triangles().reshape(-1, 3)), K).reshape(-1, 3, 2)
+    proj = rasterize_triangles(uv, 120, 160)
+    vis = r.instances == 7
+    assert vis.sum() > 1000
+    iou = (vis & proj).sum() / (vis | proj).sum()
+    assert iou > 0.995, iou
+    top = cam.transform(T_cp, np.array([[0, 0, 0.05]]))[0]
+    u, v = cam.project(top[None], K)[0]
+    assert r.depth_m[int(round(v)), int(round(u))] == pytest.approx(top[2], abs=0.002)
