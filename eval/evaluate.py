@@ -331,6 +331,9 @@ def read_pick_log(path: str | Path) -> tuple[list[float | None], list[stability.
                 )
             if not isinstance(pk["success"], bool):
                 raise FormatError("must be true or false", file=path, field=f + ".success")
+            if not isinstance(pk["picked"], int) or isinstance(pk["picked"], bool):
+                raise FormatError(f"must be an integer instance id, got {pk['picked']!r:.40}", file=path,
+                                  field=f + ".picked")
             boxes = {}
             for side in ("boxes_before", "boxes_after"):
                 if not isinstance(pk[side], dict):

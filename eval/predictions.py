@@ -28,6 +28,7 @@ from pycocotools import mask as mask_utils
 
 from parceldata import io
 from parceldata.errors import FormatError
+from parceldata.masks import rle_run_lengths
 
 REQUIRED = ("image_id", "category_id", "score")
 OPTIONAL = ("bbox", "segmentation", "keypoints", "grasp", "occlusion_degree")
@@ -172,7 +173,7 @@ def _check_rle(e: _Entry, seg: Any, w: int, h: int) -> dict[str, Any]:
         runs = rle_run_lengths(seg["counts"])
     except ValueError as exc:
         raise e.fail("segmentation.counts", f"is not a valid COCO RLE string ({exc})") from None
-    if runs.size and (runs.min() < 0 or int(runs.sum()) != h * w):
+    if runs.size == 0 or runs.min() < 0 or int(runs.sum()) != h * w:
         raise e.fail(
             "segmentation.counts",
             f"run lengths sum to {int(runs.sum())} (negatives: {int((runs < 0).sum())}), "
@@ -180,40 +181,6 @@ def _check_rle(e: _Entry, seg: Any, w: int, h: int) -> dict[str, Any]:
             hint="the mask was encoded for another image size or the string is corrupt",
         )
     return rle
-
-
-def rle_run_lengths(counts: str) -> np.ndarray:
-    """Run lengths of a COCO compressed RLE string, checked, without decoding the mask.
-
-    A port of pycocotools' ``rleFrString`` (maskApi.c), vectorised with numpy. We parse it ourselves
-    because pycocotools does not validate the string: its decoder writes past the mask for corrupt
-    counts, so a bad prediction file must be refused before pycocotools sees it.
-    Raises ValueError for characters outside the alphabet or a truncated last value.
-    """
-    c = np.frombuffer(counts.encode("ascii", errors="replace"), dtype=np.uint8).astype(np.int64) - 48
-    if c.size == 0:
-        return np.zeros(0, np.int64)
-    if c.min() < 0 or c.max() > 63:
-        raise ValueError("characters outside the RLE alphabet ('0'..'o')")
-    end = (c & 0x20) == 0  # a character without the continuation bit ends a value
-    if not end[-1]:
-        raise ValueError("the last value is truncated")
-    gid = np.concatenate([[0], np.cumsum(end)[:-1]])
-    starts = np.flatnonzero(np.concatenate([[True], end[:-1]]))
-    k = np.arange(c.size) - starts[gid]
-    if k.max() > 9:
-        raise ValueError("a value is longer than 50 bits")
-    x = np.zeros(int(gid[-1]) + 1, np.int64)
-    np.add.at(x, gid, (c & 0x1F) << (5 * k))
-    last = np.flatnonzero(end)
-    neg = (c[last] & 0x10) != 0  # sign bit of the last 5-bit group
-    x[neg] -= np.left_shift(1, 5 * (k[last][neg] + 1))
-    # Values from the third on are deltas against the value two places before (maskApi.c).
-    out = x.copy()
-    out[2::2] = np.cumsum(x[2::2])
-    out[1::2] = np.cumsum(x[1::2])
-    out[0] = x[0]
-    return out
 
 
 def _check_grasp(e: _Entry, g: Any) -> dict[str, Any]:

@@ -31,6 +31,21 @@ class AugmentConfig:
     size: tuple[int, int] | None = None  # (width, height) to resize to, None = keep
 
 
+class _Resize(A.Resize):
+    """``A.Resize`` with keypoints in the pixel-centre convention.
+
+    albumentations scales keypoints as u' = s u, which is right for pixel-edge coordinates; for
+    pixel centres (pixel c spans [c - 0.5, c + 0.5]) the map is u' = s (u + 0.5) - 0.5.
+    """
+
+    def apply_to_keypoints(self, keypoints: np.ndarray, **params: object) -> np.ndarray:
+        height, width = params["shape"][:2]  # type: ignore[index]
+        out = np.array(super().apply_to_keypoints(keypoints, **params), copy=True)
+        out[:, 0] += 0.5 * (self.width / width - 1.0)
+        out[:, 1] += 0.5 * (self.height / height - 1.0)
+        return out
+
+
 def build_pipeline(cfg: AugmentConfig, *, train: bool) -> A.Compose:
     """An albumentations Compose with boxes, keypoints, depth and regions targets."""
     ops: list = []
@@ -47,7 +62,7 @@ def build_pipeline(cfg: AugmentConfig, *, train: bool) -> A.Compose:
         if cfg.brightness_contrast:
             ops.append(A.RandomBrightnessContrast(p=cfg.brightness_contrast))
     if cfg.size is not None:
-        ops.append(A.Resize(height=cfg.size[1], width=cfg.size[0], interpolation=1, mask_interpolation=0))
+        ops.append(_Resize(height=cfg.size[1], width=cfg.size[0], interpolation=1, mask_interpolation=0))
     return A.Compose(
         ops,
         bbox_params=A.BboxParams(format="pascal_voc", label_fields=["box_index"], min_visibility=0.0,

@@ -99,6 +99,14 @@ def _check_manifest(root: Path, m: Manifest, report: Report) -> list[tuple[str, 
     names = [c.name for c in m.categories]
     if tuple(names) != CATEGORIES or [c.id for c in m.categories] != list(range(1, len(CATEGORIES) + 1)):
         report.add("dataset", "categories", f"must be {list(CATEGORIES)} with ids 1..{len(CATEGORIES)}, got {names}")
+    try:
+        expect_hash = io.config_hash(m.source.config)
+    except ValueError as e:  # a NaN or infinity in the config
+        report.add("dataset", "source.config", f"cannot be hashed: {e}")
+    else:
+        if m.source.config_hash != expect_hash:
+            report.add("dataset", "source.config_hash", f"is {m.source.config_hash!r:.30}, but the SHA-256 of "
+                                                        f"source.config is {expect_hash!r:.30}")
     seen: dict[str, str] = {}
     listed: list[tuple[str, str]] = []
     for split, ids in sorted(m.splits.items()):
