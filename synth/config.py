@@ -214,6 +214,10 @@ def _read_yaml(path: Path) -> dict:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError("config file is missing", file=path) from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"config file is not UTF-8 text ({e.reason} at byte {e.start})", file=path) from None
+    except OSError as e:  # a folder, no permission, ...
+        raise ConfigError(f"config file cannot be read ({e.strerror or e})", file=path) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:

@@ -524,7 +524,11 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
 
         import_ray()  # refuse before touching the folder when the extra is missing
     _check_folder(out, spec, n_scenes)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:  # a file on the path, no permission, a read-only filesystem, ...
+        raise ParcelDataError(f"cannot create the output folder ({e.strerror or e})", file=out,
+                              field="--out", hint="choose another --out") from None
     lock = _lock(out)
     try:
         _check_folder(out, spec, n_scenes)  # again, now that no other run can change the folder

@@ -63,3 +63,27 @@ def test_egl_render_shows_parcels_and_agrees_with_exact_projection(tilt):
     top = cam.transform(T_cp, np.array([[0, 0, 0.05]]))[0]
     u, v = cam.project(top[None], K)[0]
     assert r.depth_m[int(round(v)), int(round(u))] == pytest.approx(top[2], abs=0.002)
+
+
+@pytest.mark.parametrize("kind", ["folder", "not_utf8"])
+def test_unreadable_config_file_is_a_config_error(tmp_path, kind):
+    """A --config that is a folder or not UTF-8 escaped as IsADirectoryError / UnicodeDecodeError."""
+    path = tmp_path / "cfg.yaml"
+    if kind == "folder":
+        path.mkdir()
+    else:
+        path.write_bytes(b"\xff\xfeimage: {}\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(file=path)
+    assert str(path) in str(e.value)
+
+
+def test_output_folder_that_cannot_be_made_is_a_parceldata_error(tmp_path, capsys):
+    """--out under a plain file escaped as NotADirectoryError from mkdir; now one line, exit 1."""
+    from parceldata.cli import main
+
+    (tmp_path / "afile").write_text("x")
+    out = tmp_path / "afile" / "sub"
+    assert main(["generate", "--out", str(out), "--scenes", "1", "--preset", "tiny"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and str(out) in err and "Traceback" not in err
