@@ -57,12 +57,31 @@ def _check_gt(gt: Any, file: str | Path) -> dict[str, Any]:
                 raise FormatError(
                     f"images[{k}] needs an integer '{key}'", file=file, field=f"images[{k}].{key}"
                 )
+    for k, c in enumerate(gt["categories"]):
+        if not isinstance(c, dict) or not isinstance(c.get("id"), int) or isinstance(c.get("id"), bool):
+            raise FormatError(
+                f"categories[{k}] needs an integer 'id'", file=file, field=f"categories[{k}].id"
+            )
     for k, a in enumerate(gt["annotations"]):
         for key in ("image_id", "category_id", "bbox", "area", "iscrowd"):
             if not isinstance(a, dict) or key not in a:
                 raise FormatError(
                     f"annotations[{k}] needs '{key}'", file=file, field=f"annotations[{k}].{key}"
                 )
+        for key in ("image_id", "category_id"):
+            if not isinstance(a[key], int) or isinstance(a[key], bool):
+                raise FormatError("must be an integer", file=file, field=f"annotations[{k}].{key}")
+        b = a["bbox"]
+        if not (
+            isinstance(b, list)
+            and len(b) == 4
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in b)
+            and b[2] >= 0
+            and b[3] >= 0
+        ):
+            raise FormatError(
+                "must be [x, y, w, h]: 4 finite numbers, w and h >= 0", file=file, field=f"annotations[{k}].bbox"
+            )
     return gt
 
 

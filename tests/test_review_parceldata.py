@@ -116,3 +116,36 @@ def test_validate_checks_the_config_hash(toy_copy):
     path.write_text(json.dumps(data))
     report = validate.validate_dataset(toy_copy)
     assert [p.field for p in report.problems] == ["source.config_hash"]
+
+
+# ------------------------------------------------------------- --coco-gt input is checked first --
+
+_GT = {"images": [{"id": 1, "width": 10, "height": 10}],
+       "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [0, 0, 4, 4], "area": 16, "iscrowd": 0}],
+       "categories": [{"id": 1, "name": "box"}]}
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"categories": [{"name": "box"}]}, "categories[0].id"),
+    ({"annotations": [dict(_GT["annotations"][0], bbox=[0, 0, 4])]}, "annotations[0].bbox"),
+    ({"annotations": [dict(_GT["annotations"][0], bbox="0 0 4 4")]}, "annotations[0].bbox"),
+    ({"annotations": [dict(_GT["annotations"][0], category_id="1")]}, "annotations[0].category_id"),
+])
+def test_malformed_coco_ground_truth_is_a_format_error(tmp_path, change, field):
+    from eval import evaluate as ev
+
+    gt, pred = tmp_path / "gt.json", tmp_path / "pred.json"
+    gt.write_text(json.dumps({**_GT, **change}))
+    pred.write_text(json.dumps([{"image_id": 1, "category_id": 1, "score": 0.9, "bbox": [0, 0, 4, 4]}]))
+    with pytest.raises(FormatError) as e:
+        ev.evaluate_coco_file(gt, pred)
+    assert e.value.field == field and str(gt) in str(e.value)
+
+
+def test_wellformed_coco_ground_truth_still_scores(tmp_path):
+    from eval import evaluate as ev
+
+    gt, pred = tmp_path / "gt.json", tmp_path / "pred.json"
+    gt.write_text(json.dumps(_GT))
+    pred.write_text(json.dumps([{"image_id": 1, "category_id": 1, "score": 0.9, "bbox": [0, 0, 4, 4]}]))
+    assert ev.evaluate_coco_file(gt, pred).metrics["AP50"] == pytest.approx(1.0)
