@@ -145,7 +145,8 @@ def _box_mesh(extents: np.ndarray) -> MeshData:
             p = np.zeros(3)
             p[axis], p[b], p[c] = sign * half[axis], sb * half[b], sc * half[c]
             verts.append(p)
-            uvs.append(((col + (sb + 1) / 2 * 0.98 + 0.01) / 3, (row + (sc + 1) / 2 * 0.98 + 0.01) / 2))
+            # v runs up the image (OpenGL): tile row 0 is the image's top half, v in [0.5, 1].
+            uvs.append(((col + (sb + 1) / 2 * 0.98 + 0.01) / 3, 1 - (row + (sc + 1) / 2 * 0.98 + 0.01) / 2))
         faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
         region += [r, r]
     v = np.array(verts)
