@@ -79,6 +79,8 @@ def read_json(path: str | Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise FormatError("file is missing", file=path) from None
+    except IsADirectoryError:
+        raise FormatError("is a folder, not a JSON file", file=path) from None
     except UnicodeDecodeError as e:
         raise FormatError(f"not UTF-8 text ({e.reason} at byte {e.start})", file=path) from None
     try:
@@ -120,6 +122,8 @@ def read_image(path: str | Path, *, field: str, kind: str, shape: tuple[int, int
         data = path.read_bytes()
     except FileNotFoundError:
         raise FormatError("file is missing", file=path, field=field) from None
+    except IsADirectoryError:
+        raise FormatError("is a folder, not an image file", file=path, field=field) from None
     if path.suffix.lower() == ".png" and not data.startswith(b"\x89PNG\r\n\x1a\n"):
         raise FormatError("not a PNG file (bad signature)", file=path, field=field)
     if path.suffix.lower() == ".png" and not data.rstrip(b"\x00").endswith(b"IEND\xaeB`\x82"):

@@ -65,3 +65,12 @@ def test_round_trip_records_equal(toy_dataset):
     scene = records.from_dict(Scene, d)
     assert records.from_dict(Scene, records.to_dict(scene)) == scene
     assert records.to_dict(scene) == d
+
+
+def test_a_folder_where_a_file_belongs_is_a_format_error(tmp_path):
+    (tmp_path / "scene.json").mkdir()
+    (tmp_path / "rgb.png").mkdir()
+    with pytest.raises(FormatError, match="is a folder"):
+        io.read_json(tmp_path / "scene.json")
+    with pytest.raises(FormatError, match="files.rgb.*is a folder"):
+        io.read_image(tmp_path / "rgb.png", field="files.rgb", kind="rgb")
