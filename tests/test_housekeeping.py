@@ -75,3 +75,25 @@ def test_merge_reindexes_and_refuses_mismatched_categories(tmp_path, toy_dataset
     s = merge_datasets([toy_dataset, c], tmp_path / "m3", allow_category_mismatch=True)
     assert s["scenes"] == 5
     assert main(["merge", str(toy_dataset), str(b), "--out", str(out)]) == 1  # not empty
+
+
+def test_merge_and_split_keep_the_resample_count(tmp_path):
+    """counts.resamples survives split and merge: it is recomputed from the scenes' sim records."""
+    import json
+
+    from parceldata import io
+    from parceldata.housekeeping import merge_datasets
+    from parceldata.schema import SimInfo
+    from parceldata.testing import make_toy_dataset
+
+    roots = []
+    for k in range(2):
+        root = make_toy_dataset(tmp_path / f"d{k}", n_scenes=2, seed=k)
+        ds = io.Dataset(root)
+        for sid in ds.scene_ids:
+            scene = ds.scene(sid)
+            io.write_scene(root, __import__("dataclasses").replace(scene, sim=SimInfo(attempts=3, settle_steps=10)),
+                           ds.arrays(scene))
+        roots.append(root)
+    merge_datasets(roots, tmp_path / "m", allow_category_mismatch=False)
+    assert json.loads((tmp_path / "m" / "dataset.json").read_text())["counts"]["resamples"] == 8

@@ -396,16 +396,19 @@ def write_manifest_for(root: Path, *, name: str, kind: str, config: dict[str, An
                        splits: dict[str, list[str]]) -> Manifest:
     """Write ``dataset.json`` for the scenes listed in ``splits`` (counts recomputed from the scenes)."""
     parcels: list[Parcel] = []
+    resamples = 0  # as the generator counts them: sim.attempts - 1 per synthetic scene
     for ids in splits.values():
         for sid in ids:
-            parcels.extend(io.load_scene_record(root, sid).parcels)
+            scene = io.load_scene_record(root, sid)
+            parcels.extend(scene.parcels)
+            resamples += scene.sim.attempts - 1 if scene.sim is not None else 0
     per_cat = {c: sum(p.category == c for p in parcels) for c in CATEGORIES}
     config = records.to_dict(config)
     manifest = Manifest(format=FORMAT_NAME, format_version=FORMAT_VERSION, name=name,
                         categories=default_categories(),
                         splits={k: list(v) for k, v in sorted(splits.items(), key=lambda kv: _split_rank(kv[0]))},
                         counts=Counts(scenes=sum(len(v) for v in splits.values()), parcels=len(parcels),
-                                      per_category=per_cat),
+                                      per_category=per_cat, resamples=resamples),
                         source=Source(kind=kind, config=config, config_hash=io.config_hash(config)),
                         code_version=__version__, absent_fields=absent_fields(parcels))
     io.write_manifest(root, manifest)
