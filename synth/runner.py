@@ -545,6 +545,10 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
         todo = n_scenes - sum(done)
         if kept:
             log(f"resuming: {len(kept)} scene(s) already finished, {todo} to make")
+        if todo:
+            # Extending a finished run: its old manifest would list fewer scenes than the folder will hold
+            # while this run works (or after it is interrupted); without one, the folder reads as unfinished.
+            (out / io.MANIFEST).unlink(missing_ok=True)
         size = shard_size or shard_size_for(todo, workers)
 
         def shards() -> Iterator[list[SceneTask]]:

@@ -372,3 +372,16 @@ def test_a_folder_another_run_is_writing_is_refused(tmp_path):
     finally:
         os.close(fd)
     assert gen(out, 2).generated == 2
+
+
+def test_an_interrupted_extension_leaves_no_stale_manifest(tmp_path):
+    """Extending a finished run removes its old dataset.json first: a folder that holds more scenes than
+    its manifest lists never looks finished."""
+    out = tmp_path / "extend"
+    gen(out, 4)
+    assert (out / io.MANIFEST).exists()
+    with pytest.raises(ConfigError, match="planted failure"):
+        gen(out, 8, spec(FakeCfg(fail_on=6)), workers=1, shard_size=1)
+    assert not (out / io.MANIFEST).exists() and (out / runner.STATE_FILE).exists()
+    res = gen(out, 8)
+    assert res.kept >= 4 and validate_dataset(out).ok
