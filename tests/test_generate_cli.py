@@ -89,3 +89,24 @@ def test_the_ray_backend_without_ray_installed_says_how_to_get_it(tmp_path, caps
     err = capsys.readouterr().err
     assert "pip install 'parceldata[ray]'" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_custom_scene_function_is_part_of_the_runs_identity(tmp_path):
+    """A folder made with one --scene-fn is refused by a run with the default scene function."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).parent
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(here), str(here.parent)])}
+    base = [sys.executable, "-m", "parceldata", "generate", "--out", str(tmp_path / "d"), "--scenes", "2",
+            "--preset", "tiny"]
+    r = subprocess.run(base + ["--scene-fn", "test_generate_runner:fake_scene"], env=env, capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    config = json.loads((tmp_path / "d" / "dataset.json").read_text())["source"]["config"]
+    assert config["scene_fn"] == "test_generate_runner:fake_scene"
+    r = subprocess.run(base, env=env, capture_output=True, text=True)
+    assert r.returncode == 1 and "another config" in r.stderr

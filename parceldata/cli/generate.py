@@ -46,7 +46,8 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="scenes per worker process (default: automatic, at most 32)")
     p.add_argument("--scene-fn", default=None, metavar="MODULE:FUNCTION",
                    help="a scene function with the signature of synth.scene.generate_scene "
-                        "(default: synth.scene:generate_scene)")
+                        "(default: synth.scene:generate_scene); recorded in the config as 'scene_fn', "
+                        "so a folder made by another function is refused")
     return p
 
 
@@ -83,8 +84,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["pick.enabled"] = False
     cfg = load_config(preset=args.preset, file=args.config, overrides=overrides or None)
     name = args.name or (f"synth-{Path(args.config).stem}" if args.config else f"synth-{args.preset or 'default'}")
-    spec = RunSpec(cfg=cfg, config=config_to_dict(cfg), base_seed=args.seed, split_fractions=dict(cfg.splits),
-                   name=name)
+    config = config_to_dict(cfg)
+    if args.scene_fn and args.scene_fn != DEFAULT_SCENE_FN:
+        config["scene_fn"] = args.scene_fn  # another scene function makes other bytes: part of the identity
+    spec = RunSpec(cfg=cfg, config=config, base_seed=args.seed, split_fractions=dict(cfg.splits), name=name)
     out = Path(args.out)
     result = generate_dataset(out, spec, args.scenes, workers=args.workers, backend=args.backend,
                               address=args.address, shard_size=args.shard_size,
