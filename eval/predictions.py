@@ -214,7 +214,7 @@ def read_predictions(
     path = Path(path)
     if path.is_file() and not path.read_bytes().strip():
         return []  # an empty file is a run with no detections: valid, and it scores 0
-    return validate_predictions(io.read_json(path), images=images, category_ids=category_ids, file=path)
+    return validate_predictions(io.read_json(path, finite=False), images=images, category_ids=category_ids, file=path)
 
 
 _PNG_NAME = re.compile(r"^(\d+)\.png$")

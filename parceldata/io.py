@@ -73,7 +73,9 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
     atomic_write_bytes(path, dumps(obj))
 
 
-def read_json(path: str | Path) -> Any:
+def read_json(path: str | Path, *, finite: bool = True) -> Any:
+    """Parse a UTF-8 JSON file; ``finite`` refuses NaN and Infinity (a caller that checks each entry
+    itself, naming it, passes False)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -83,8 +85,12 @@ def read_json(path: str | Path) -> Any:
         raise FormatError("is a folder, not a JSON file", file=path) from None
     except UnicodeDecodeError as e:
         raise FormatError(f"not UTF-8 text ({e.reason} at byte {e.start})", file=path) from None
+    def refuse(name: str) -> None:
+        raise FormatError(f"holds {name}; JSON numbers must be finite", file=path,
+                          hint="write null for a missing value")
+
     try:
-        return json.loads(text)
+        return json.loads(text, parse_constant=refuse if finite else None)
     except json.JSONDecodeError as e:
         raise FormatError(f"malformed JSON: {e.msg} at line {e.lineno}, column {e.colno}", file=path) from None
 

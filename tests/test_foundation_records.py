@@ -74,3 +74,10 @@ def test_a_folder_where_a_file_belongs_is_a_format_error(tmp_path):
         io.read_json(tmp_path / "scene.json")
     with pytest.raises(FormatError, match="files.rgb.*is a folder"):
         io.read_image(tmp_path / "rgb.png", field="files.rgb", kind="rgb")
+
+
+def test_non_finite_json_numbers_are_refused(tmp_path):
+    p = tmp_path / "dataset.json"
+    p.write_text('{"source": {"config": {"x": NaN}}}')
+    with pytest.raises(FormatError, match="NaN.*finite"):
+        io.read_json(p)
