@@ -30,7 +30,7 @@ def prepare_out(out: str | Path, fmt: str) -> Path:
                                   file=out, hint="choose a new or empty --out folder")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / MARKER).write_text(fmt + "\n")
+    io.atomic_write_bytes(out / MARKER, (fmt + "\n").encode())
     return out
 
 

@@ -11,7 +11,6 @@ Layout: ``OUT/images/<split>/<scene_id>.png`` (the RGB), ``OUT/labels/<split>/<s
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +49,7 @@ def export(root: str | Path, out: str | Path, split: str | None = None, **_: Any
         n += 1
     legend = {"0": "non-graspable area (black)", "128": "graspable area (gray)", "255": "background (white)",
               "source": "seed 004, section 2; gray = visible sorting face of a pickable parcel"}
-    (out / "legend.json").write_text(json.dumps(legend, indent=1) + "\n")
+    io.atomic_write_json(out / "legend.json", legend)
     total = max(int(counts.sum()), 1)
     return {"folder": str(out), "images": n, "gray share": round(float(counts[1]) / total, 4),
             "black share": round(float(counts[0]) / total, 4)}
