@@ -282,6 +282,12 @@ def derive_parcel(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_w
         long_axis = None
         plane = face.plane
         if plane is not None:
+            # As the generator does: shrink the face's corners towards its centre on the face plane (3-D),
+            # then project; shrinking the projected corners in the image is off under perspective.
+            c3 = intersect_plane(corners, K, plane)
+            if np.isfinite(c3).all() and (c3[:, 2] > 0).all():
+                rect = labels.order_corners(camera.project(labels.picking_rectangle_3d(c3, rule.picking_rect_scale), K))
+        if plane is not None:
             # Seed 000 eqs. 9-10: the keypoints are the picking rectangle's corners on the face plane.
             kp3 = intersect_plane(rect, K, plane)
             if np.isfinite(kp3).all():

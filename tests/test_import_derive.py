@@ -135,3 +135,17 @@ def test_intersect_plane_analytic():
     plane = geometry.fit_plane_lstsq(np.array([[0, 0, 2.0], [1, 0, 2.0], [0, 1, 2.0]]))
     pts = intersect_plane(np.array([[K[0, 2], K[1, 2]], [K[0, 2] + 150, K[1, 2]]]), K, plane)
     assert np.allclose(pts, [[0, 0, 2.0], [2.0, 0, 2.0]])
+
+
+def test_keypoints_are_the_picking_rectangle_shrunk_on_the_face_plane():
+    """On a tilted face the keypoints equal the true picking rectangle (shrunk in 3-D, then projected),
+    as the generator makes them, within half a pixel."""
+    rng = np.random.default_rng(1)
+    R, depth, visible, top = tilted_box(rng, noise_m=0.001, holes=0.02)
+    parcel, _ = derive_parcel(Instance(1, "box", visible), depth, K, None, rng, DeriveConfig())
+    size, centre = np.array([0.30, 0.20, 0.15]), np.array([0.02, -0.01, 1.0])
+    hx, hy, hz = size / 2
+    corners = centre + np.array([[-hx, -hy, hz], [hx, -hy, hz], [hx, hy, hz], [-hx, hy, hz]]) @ R.T
+    truth = labels.order_corners(camera.project(labels.picking_rectangle_3d(corners, 0.5), K))
+    kp = np.array([[k.u, k.v] for k in parcel.keypoints])
+    assert np.abs(kp - truth).max() < 0.5, np.abs(kp - truth).max()  # shrinking in the image: 0.86 px off
