@@ -5,32 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+# The same small scene builders as the simulator tests use (tests/ is on sys.path under pytest).
+from test_synth_sim import _box, _scene
+
 from parceldata import camera as cam
 from parceldata.errors import ConfigError
 from synth import assets
 from synth.config import load_config
 from synth.labelling import rasterize_triangles
 from synth.sim import Simulator
-from synth.spec import CameraSpec, ParcelSpec, SceneSpec, ShapeSpec, SupportSpec, TextureSpec, sample_light
-
-TEX = TextureSpec(seed=1, material="cardboard", base_rgb=(0.7, 0.5, 0.3), tape=False, tape_rgb=(1, 1, 1),
-                  label=True, logo=False, logo_rgb=(1, 0, 0))
-
-
-def _box(iid, size, pos, quat=(0, 0, 0, 1)):
-    return ParcelSpec(instance_id=iid, category="box", shape=ShapeSpec("box", size), texture=TEX, mass_kg=1.0,
-                      friction=0.6, restitution=0.0, position=pos, quaternion_xyzw=quat)
-
-
-def _scene(parcels, width=160, height=120, tilt=0.0):
-    K = cam.intrinsics_from_fov(width, height, 45.0)
-    T = cam.look_at(np.array([0.3 * np.sin(np.radians(tilt)), 0.0, 0.3 * np.cos(np.radians(tilt))]) * 3,
-                    np.zeros(3), up=(1.0, 0.0, 0.0))
-    c = CameraSpec(model="custom", K=tuple(map(tuple, K)), width=width, height=height,
-                   T_world_cam=tuple(map(tuple, T)), tilt_deg=tilt, near_m=0.05, far_m=5.0)
-    support = SupportSpec("platform", (), 0.0, (-1.0, -1.0), (1.0, 1.0), 0.0)
-    light = sample_light(load_config("tiny"), np.random.default_rng(0))
-    return SceneSpec("pile", "default", support, tuple(parcels), c, light, 0.0)
 
 
 def _egl_simulator(physics) -> Simulator:

@@ -165,6 +165,17 @@ def load_intrinsics(path: str | Path) -> tuple[np.ndarray, int, int]:
     return K, w, h
 
 
+def load_camera_files(intrinsics: str | Path | None, T_world_cam: str | Path | None
+                      ) -> tuple[np.ndarray | None, tuple[int, int] | None, np.ndarray | None]:
+    """(K, (width, height) of K, T_world_cam) from the optional ``--intrinsics`` and ``--T-world-cam`` files."""
+    K = K_size = None
+    if intrinsics is not None:
+        K, kw, kh = load_intrinsics(intrinsics)
+        K_size = (kw, kh)
+    T = load_pose(T_world_cam) if T_world_cam is not None else None
+    return K, K_size, T
+
+
 def load_pose(path: str | Path) -> np.ndarray:
     """A 4x4 ``T_world_cam`` (metres, OpenCV camera) from ``[[...]]`` or ``{"T_world_cam": [[...]]}``."""
     path = Path(path)

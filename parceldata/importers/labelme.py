@@ -199,11 +199,7 @@ def import_dir(src: str | Path, out: str | Path, *, label_map: dict[str, str] | 
                    if p.is_file() and out_r not in p.resolve().parents)
     if not files:
         raise AnnotationError("no Labelme *.json files found", file=src)
-    K, K_size = None, None
-    if intrinsics is not None:
-        K, kw, kh = common.load_intrinsics(intrinsics)
-        K_size = (kw, kh)
-    T = common.load_pose(T_world_cam) if T_world_cam is not None else None
+    K, K_size, T = common.load_camera_files(intrinsics, T_world_cam)
     options = {"source": str(src), "label_map": label_map or {}, "depth_dir": None if depth_dir is None else
                str(depth_dir), "intrinsics": None if intrinsics is None else str(intrinsics),
                "depth_scale": depth_scale, "T_world_cam": None if T_world_cam is None else str(T_world_cam)}

@@ -125,11 +125,7 @@ def import_dir(src: str | Path, out: str | Path, *, images: str | Path | None = 
     files = sorted(p for p in src.rglob("*.xml") if p.is_file())
     if not files:
         raise AnnotationError("no Pascal VOC *.xml files found", file=src)
-    K, K_size = None, None
-    if intrinsics is not None:
-        K, kw, kh = common.load_intrinsics(intrinsics)
-        K_size = (kw, kh)
-    T = common.load_pose(T_world_cam) if T_world_cam is not None else None
+    K, K_size, T = common.load_camera_files(intrinsics, T_world_cam)
     images_dir = Path(images) if images is not None else None
     root = src if images_dir is None else Path(images)
     options = {"source": str(src), "images": None if images is None else str(images), "label_map": label_map or {},
