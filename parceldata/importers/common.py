@@ -176,6 +176,23 @@ def load_camera_files(intrinsics: str | Path | None, T_world_cam: str | Path | N
     return K, K_size, T
 
 
+def load_capture_depth(depth_file: Path | None, K: np.ndarray | None, K_size: tuple[int, int] | None,
+                       depth_scale: float, shape: tuple[int, int], *, file: str | Path,
+                       field: str | None = None) -> np.ndarray | None:
+    """A capture's depth (or None), refusing depth without intrinsics and intrinsics of another size."""
+    h, w = shape
+    depth = None
+    if depth_file is not None:
+        if K is None:
+            raise AnnotationError(f"found depth {depth_file} but no camera intrinsics", file=file,
+                                  hint="pass --intrinsics K.json ({width, height, fx, fy, cx, cy})")
+        depth = load_depth(depth_file, depth_scale, (h, w))
+    if K is not None and K_size is not None and K_size != (w, h):
+        raise AnnotationError(f"intrinsics are for {K_size[0]}x{K_size[1]} but the image is {w}x{h}", file=file,
+                              field=field)
+    return depth
+
+
 def load_pose(path: str | Path) -> np.ndarray:
     """A 4x4 ``T_world_cam`` (metres, OpenCV camera) from ``[[...]]`` or ``{"T_world_cam": [[...]]}``."""
     path = Path(path)

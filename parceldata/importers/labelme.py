@@ -116,15 +116,7 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
             raise AnnotationError(f"depth file {depth_file} does not exist", file=path, field="parceldata.depth_file")
     elif img_file is not None:
         depth_file = common.find_depth(img_file, depth_dir)
-    depth = None
-    if depth_file is not None:
-        if K is None:
-            raise AnnotationError(f"found depth {depth_file} but no camera intrinsics", file=path,
-                                  hint="pass --intrinsics K.json ({width, height, fx, fy, cx, cy})")
-        depth = common.load_depth(depth_file, depth_scale, (h, w))
-    if K is not None and K_size is not None and K_size != (w, h):
-        raise AnnotationError(f"intrinsics are for {K_size[0]}x{K_size[1]} but the image is {w}x{h}", file=path,
-                              field="imagePath")
+    depth = common.load_capture_depth(depth_file, K, K_size, depth_scale, (h, w), file=path, field="imagePath")
 
     groups: dict[Any, dict[str, Any]] = {}
     order: list[Any] = []

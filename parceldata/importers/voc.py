@@ -81,15 +81,8 @@ def read_capture(path: Path, root: Path, images_dir: Path | None, *, scene_id: s
         if (sw, sh) != (w, h) and (sw, sh) != (0, 0):
             raise AnnotationError(f"size is {sw:g}x{sh:g} but the image is {w}x{h}", file=path,
                                   field="annotation.size")
-    depth = None
-    depth_file = common.find_depth(img_file, depth_dir)
-    if depth_file is not None:
-        if K is None:
-            raise AnnotationError(f"found depth {depth_file} but no camera intrinsics", file=path,
-                                  hint="pass --intrinsics K.json ({width, height, fx, fy, cx, cy})")
-        depth = common.load_depth(depth_file, depth_scale, (h, w))
-    if K is not None and K_size is not None and K_size != (w, h):
-        raise AnnotationError(f"intrinsics are for {K_size[0]}x{K_size[1]} but the image is {w}x{h}", file=path)
+    depth = common.load_capture_depth(common.find_depth(img_file, depth_dir), K, K_size, depth_scale, (h, w),
+                                      file=path)
     parcels = []
     for i, obj in enumerate(ann.findall("object")):
         f = f"annotation.object[{i}]"
