@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from eval import regions, stability, top1  # noqa: E402
+from parceldata.eval import regions, stability, top1  # noqa: E402
 
 H, W = 480, 640
 

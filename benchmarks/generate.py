@@ -2,12 +2,12 @@
 
 Prints, side by side in one run (issue 3, part 10):
 
-- scenes per second of full generation (``synth.scene.generate_scene`` plus writing the scene with
+- scenes per second of full generation (``parceldata.synth.scene.generate_scene`` plus writing the scene with
   ``parceldata.io.write_scene``), default preset at 640x480, with pick labels off and on;
-- the ceiling for the same scenes: ``synth.scene.build_and_render`` (build the settled scene once and
+- the ceiling for the same scenes: ``parceldata.synth.scene.build_and_render`` (build the settled scene once and
   render RGB, depth and segmentation once, nothing else);
 - their ratio (target: full generation at >= 40 % of the ceiling, i.e. at most 2.5x the render cost);
-- the speed-up of the runner (``synth.runner.generate_dataset``) from 1 to 2 workers (target >= 1.8),
+- the speed-up of the runner (``parceldata.synth.runner.generate_dataset``) from 1 to 2 workers (target >= 1.8),
   and whether both runs wrote byte-identical files.
 
 Usage::
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _time_full(cfg, seeds: list[int], out: Path) -> list[float]:
     from parceldata import io
-    from synth.scene import generate_scene
+    from parceldata.synth.scene import generate_scene
 
     times = []
     for i, seed in enumerate(seeds):
@@ -65,7 +65,7 @@ def _time_full(cfg, seeds: list[int], out: Path) -> list[float]:
 
 
 def _time_ceiling(cfg, seeds: list[int]) -> list[float]:
-    from synth.scene import build_and_render
+    from parceldata.synth.scene import build_and_render
 
     return [build_and_render(cfg, seed=s)["total_s"] for s in seeds]
 
@@ -75,9 +75,9 @@ def _tree(root: Path) -> dict[str, bytes]:
 
 
 def main(args: argparse.Namespace) -> dict:
-    from synth.config import config_to_dict, load_config
-    from synth.runner import RunSpec, generate_dataset
-    from synth.seeds import scene_seed
+    from parceldata.synth.config import config_to_dict, load_config
+    from parceldata.synth.runner import RunSpec, generate_dataset
+    from parceldata.synth.seeds import scene_seed
 
     size = {"image.width": args.width, "image.height": args.height}
     cfg_off = load_config(args.preset, overrides={**size, "pick.enabled": False})

@@ -9,7 +9,7 @@ Two entry points:
 
 Predictions are matched to ground truth for the per-parcel metrics (keypoint NME, grasp position and
 pose, occlusion degree) greedily by score, at box IoU >= 0.5, per image and category (COCO's rule,
-:func:`eval.detection.greedy_match`), among predictions scoring at least the score threshold.
+:func:`parceldata.eval.detection.greedy_match`), among predictions scoring at least the score threshold.
 Metrics that cannot apply are left out, with the reason in ``skipped``.
 """
 
@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from eval import coco as coco_metrics_mod
-from eval import detection, grasp, keypoints, predictions, regions, stability, top1
+from parceldata.eval import coco as coco_metrics_mod
+from parceldata.eval import detection, grasp, keypoints, predictions, regions, stability, top1
 from parceldata import camera, io
 from parceldata.errors import FormatError
 
@@ -324,7 +324,7 @@ def region_grasp_errors(
 
 
 def read_pick_log(path: str | Path) -> tuple[list[float | None], list[stability.RoundOutcome]]:
-    """Read a pick log (format in .notes/evaluate.md): per-pick stability shares and round outcomes."""
+    """Read a pick log (format in datasets/README.md and docs/evaluate.md): per-pick stability shares and round outcomes."""
     path = Path(path)
     data = io.read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("rounds"), list):
@@ -401,14 +401,14 @@ def picks_block(path: str | Path, res: EvalResult) -> None:
 
 
 def latency_block(path: str | Path, res: EvalResult) -> None:
-    """Carry a latency record (``eval.latency.LatencyReport.to_dict()``) into the metrics."""
+    """Carry a latency record (``parceldata.eval.latency.LatencyReport.to_dict()``) into the metrics."""
     data = io.read_json(path)
     need = ("median_ms", "fps", "runs", "warmup", "batch_size", "threads", "device", "input_size")
     if not isinstance(data, dict) or any(k not in data for k in need):
         raise FormatError(
             f"a latency record needs {', '.join(need)}",
             file=path,
-            hint="write eval.latency.measure_latency(...).to_dict()",
+            hint="write parceldata.eval.latency.measure_latency(...).to_dict()",
         )
     for k in ("median_ms", "fps"):
         if not isinstance(data[k], (int, float)) or not math.isfinite(data[k]) or data[k] < 0:

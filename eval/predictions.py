@@ -1,5 +1,5 @@
 """Reading and checking prediction files: COCO results (with ParcelData's extension fields) and
-region PNGs. The format is specified in ``.notes/evaluate.md`` (merged into datasets/README.md).
+region PNGs. The format is specified in ``datasets/README.md`` ("Predictions").
 
 A results file is a JSON list; each entry is one detected parcel::
 

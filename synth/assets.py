@@ -1,6 +1,6 @@
 """Parcel assets: meshes (trimesh) and procedural textures (OpenCV drawing), from a spec.
 
-Everything is a pure function of the :class:`synth.spec.ShapeSpec` / :class:`TextureSpec` it is
+Everything is a pure function of the :class:`parceldata.synth.spec.ShapeSpec` / :class:`TextureSpec` it is
 given; a texture's random details come from ``numpy.random.default_rng(texture.seed)``, a seed the
 scene's generator drew.
 
@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from synth.spec import ShapeSpec, TextureSpec
+from parceldata.synth.spec import ShapeSpec, TextureSpec
 
 BOX_AXES: tuple[tuple[int, int], ...] = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))  # (axis, sign)
 PILLOW_GRID = (15, 11)

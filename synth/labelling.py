@@ -2,7 +2,7 @@
 
 Inputs are the simulator's ground truth: the instance ids the renderer saw, the clean metric depth,
 every parcel's pose and mesh, the camera, and the contact-derived supports. The label rules are
-those of ``parceldata.labels`` (shared with the importers); ``.notes/synth.md`` writes them out.
+those of ``parceldata.labels`` (shared with the importers); ``docs/synth.md`` writes them out.
 
 Amodal masks come from exact projection: every mesh triangle is projected through the pinhole
 camera and rasterised with the pixel-centre rule (:func:`rasterize_triangles`). That is exact for
@@ -21,8 +21,8 @@ import numpy as np
 from parceldata import camera, labels, masks
 from parceldata.labels import PickRule
 from parceldata.schema import Keypoint, Parcel, SortingFace
-from synth import assets
-from synth.spec import SceneSpec
+from parceldata.synth import assets
+from parceldata.synth.spec import SceneSpec
 
 
 @dataclass(frozen=True)

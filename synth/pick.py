@@ -36,10 +36,10 @@ import numpy as np
 import pybullet as p
 
 from parceldata.schema import Disturbance
-from synth import assets
-from synth.config import GeneratorConfig
-from synth.sim import Simulator, pq_to_pose
-from synth.spec import SceneSpec
+from parceldata.synth import assets
+from parceldata.synth.config import GeneratorConfig
+from parceldata.synth.sim import Simulator, pq_to_pose
+from parceldata.synth.spec import SceneSpec
 
 CLEAR_MARGIN_M = 0.005  # a parcel's box grown by this much: farther apart, two parcels cannot touch
 CHECK_EVERY = 4  # steps between two early-exit checks during a trial

@@ -1,6 +1,6 @@
 """The Ray backend of the generation runner: the same shards, sent to a Ray cluster.
 
-Each shard runs as one Ray task (``synth.runner.run_shard``) in a fresh worker process
+Each shard runs as one Ray task (``parceldata.synth.runner.run_shard``) in a fresh worker process
 (``max_calls=1``, which bounds memory as the local backend's process-per-shard does). Tasks write
 their scenes straight into the output folder, so on a multi-node cluster ``--out`` must be a path
 that every node sees (a shared filesystem); the driver only aggregates the small per-scene summaries
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from parceldata.errors import ParcelDataError
-from synth.runner import RunSpec, SceneSummary, SceneTask, run_shard
+from parceldata.synth.runner import RunSpec, SceneSummary, SceneTask, run_shard
 
 
 def import_ray() -> Any:

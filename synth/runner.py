@@ -1,8 +1,8 @@
 """The generation runner: plan, shard, run, resume and write the manifest.
 
-A run writes scene ``index`` (id ``f"{index:06d}"``) from the seed that :mod:`synth.seeds` derives
+A run writes scene ``index`` (id ``f"{index:06d}"``) from the seed that :mod:`parceldata.synth.seeds` derives
 from ``(base seed, split, index)``. Each scene is a pure function of ``(config, seed)`` computed by the
-scene function (``synth.scene.generate_scene``), so the bytes of every file depend on neither the
+scene function (``parceldata.synth.scene.generate_scene``), so the bytes of every file depend on neither the
 worker count, nor the backend, nor the order in which shards finish, nor on interruptions.
 
 Order of writes in ``DIR``::
@@ -62,11 +62,11 @@ from parceldata.schema import (
     Source,
     default_categories,
 )
-from synth.seeds import assign_splits, check_fractions, scene_seed
+from parceldata.synth.seeds import assign_splits, check_fractions, scene_seed
 
 STATE_FILE = ".generate.json"
 CONFIG_FILE = "config.yaml"
-DEFAULT_SCENE_FN = "synth.scene:generate_scene"
+DEFAULT_SCENE_FN = "parceldata.synth.scene:generate_scene"
 MAX_SHARD = 32  # scenes per worker process, at most
 _OPTIONAL_PARCEL_FIELDS = tuple(f.name for f in dataclasses.fields(Parcel))
 
@@ -79,7 +79,7 @@ class RunSpec:
 
     ``config`` is the resolved generator config in JSON types; the manifest records it (with the base
     seed under ``base_seed``) as ``source.config`` and its hash identifies the run. ``cfg`` is the
-    object handed to the scene function (a ``synth.config.GeneratorConfig``); it must be picklable.
+    object handed to the scene function (a ``parceldata.synth.config.GeneratorConfig``); it must be picklable.
     """
 
     cfg: Any
@@ -247,7 +247,7 @@ def _mp_context(scene_fn: str) -> mp.context.BaseContext:
         # Preloading imports numpy, OpenCV, PyBullet and the scene code once, in the fork server. (On
         # Python 3.11 the server ignores the parent's sys.path, so a scene module that is importable only
         # through it, such as a test's, is imported again by each worker: slower, not wrong.)
-        ctx.set_forkserver_preload(["synth.runner", scene_fn.partition(":")[0]])
+        ctx.set_forkserver_preload(["parceldata.synth.runner", scene_fn.partition(":")[0]])
         return ctx
     return mp.get_context("spawn")
 
@@ -520,7 +520,7 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
         raise ParcelDataError(f"unknown backend {backend!r}; use local or ray", field="backend")
     check_fractions(spec.split_fractions)
     if backend == "ray":
-        from synth.ray_backend import import_ray
+        from parceldata.synth.ray_backend import import_ray
 
         import_ray()  # refuse before touching the folder when the extra is missing
     _check_folder(out, spec, n_scenes)
@@ -566,7 +566,7 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
             if backend == "local":
                 stream = run_local(out, spec, shards(), workers=workers, scene_fn=scene_fn)
             else:
-                from synth.ray_backend import run_ray
+                from parceldata.synth.ray_backend import run_ray
 
                 stream = run_ray(out, spec, shards(), workers=workers, address=address, scene_fn=scene_fn)
             bar = _bar(todo, progress)

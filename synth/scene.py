@@ -23,11 +23,11 @@ from parceldata import camera, geometry, io
 from parceldata.errors import ParcelDataError
 from parceldata.labels import PickRule
 from parceldata.schema import FORMAT_VERSION, Camera, Conditions, Lighting, Scene, SceneFiles, SimInfo
-from synth import assets, sensor
-from synth.config import GeneratorConfig
-from synth.labelling import label_parcels, sorting_face_region
-from synth.sim import SettleResult, Simulator
-from synth.spec import SceneSpec, ShapeSpec, make_parcel, sample_scene_spec, sample_texture, with_parcels
+from parceldata.synth import assets, sensor
+from parceldata.synth.config import GeneratorConfig
+from parceldata.synth.labelling import label_parcels, sorting_face_region
+from parceldata.synth.sim import SettleResult, Simulator
+from parceldata.synth.spec import SceneSpec, ShapeSpec, make_parcel, sample_scene_spec, sample_texture, with_parcels
 
 SCENE_FILES = SceneFiles(rgb="rgb.png", depth="depth.png", depth_clean="depth_clean.png",
                          instances="instances.png", regions="regions.png")
@@ -97,7 +97,7 @@ def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng:
         depth_sensor = render.depth_m
     pick_order = None
     if cfg.pick.enabled:
-        from synth.pick import pick_labels
+        from parceldata.synth.pick import pick_labels
 
         pl = pick_labels(spec, poses, cfg)
         parcels = [replace(q, disturbance_if_removed=pl.disturbance[q.instance_id],

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from synth.config import SensorConfig
+from parceldata.synth.config import SensorConfig
 
 
 def surface_normals(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:

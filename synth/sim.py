@@ -1,4 +1,4 @@
-"""The PyBullet adapter: build a :class:`synth.spec.SceneSpec`, drop and settle it, check it,
+"""The PyBullet adapter: build a :class:`parceldata.synth.spec.SceneSpec`, drop and settle it, check it,
 read poses and contacts, and render RGB, metric depth and instance ids.
 
 Each :class:`Simulator` owns one ``DIRECT`` client (no GUI, no shared state) and disconnects it on
@@ -19,9 +19,9 @@ import numpy as np
 import pybullet as p
 
 from parceldata.errors import ConfigError
-from synth import assets
-from synth.config import PhysicsConfig
-from synth.spec import CameraSpec, LightSpec, ParcelSpec, SceneSpec
+from parceldata.synth import assets
+from parceldata.synth.config import PhysicsConfig
+from parceldata.synth.spec import CameraSpec, LightSpec, ParcelSpec, SceneSpec
 
 GRAVITY = -9.81
 FLOOR_RGB = (0.55, 0.55, 0.52)

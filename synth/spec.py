@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from parceldata import camera as cam
-from synth.config import GeneratorConfig
+from parceldata.synth.config import GeneratorConfig
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

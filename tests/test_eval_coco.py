@@ -14,8 +14,8 @@ import pytest
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from eval import coco as ecoco
-from eval import detection
+from parceldata.eval import coco as ecoco
+from parceldata.eval import detection
 from parceldata.cli import main
 
 FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "coco_val2014_100"

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval import evaluate as ev
+from parceldata.eval import evaluate as ev
 from parceldata import io
 from parceldata.cli import main
 from parceldata.exporters.coco import build_coco
@@ -216,7 +216,7 @@ def test_pick_log_and_runs(toy, tmp_path):
 def test_rle_parser_agrees_with_pycocotools_and_refuses_corrupt_counts():
     from pycocotools import mask as mask_utils
 
-    from eval import predictions
+    from parceldata.eval import predictions
 
     rng = np.random.default_rng(0)
     for _ in range(30):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eval import grasp
+from parceldata.eval import grasp
 from parceldata import camera, geometry
 
 W, H = 160, 120

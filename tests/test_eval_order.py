@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eval import order
+from parceldata.eval import order
 from parceldata import camera
 from parceldata.errors import ConfigError
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eval import keypoints, regions, top1
+from parceldata.eval import keypoints, regions, top1
 
 
 def test_pa_and_miou_match_hand_computed_confusion_matrix():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
 
-from eval import latency, stability
+from parceldata.eval import latency, stability
 
 
 def test_paired_iou_is_the_diagonal_of_pycocotools_iou():

@@ -9,7 +9,7 @@ from test_generate_runner import FAKE, tree_bytes
 from parceldata import io
 from parceldata.cli import main
 from parceldata.validate import validate_dataset
-from synth import runner
+from parceldata.synth import runner
 
 
 def cli(*argv: str) -> int:

@@ -26,8 +26,8 @@ from parceldata import io, testing
 from parceldata.errors import ConfigError, ParcelDataError
 from parceldata.schema import SPLITS, SimInfo
 from parceldata.validate import validate_dataset
-from synth import runner
-from synth.seeds import SPLIT_CODES, assign_splits, check_fractions, scene_seed, split_of_seed
+from parceldata.synth import runner
+from parceldata.synth.seeds import SPLIT_CODES, assign_splits, check_fractions, scene_seed, split_of_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 FRACTIONS = {"train": 0.6, "val": 0.2, "test": 0.2}
@@ -51,7 +51,7 @@ class FakeGenerated:
 
 
 def fake_scene(cfg, *, scene_id: str, split: str, seed: int) -> FakeGenerated:
-    """A pure function of (cfg, seed), like synth.scene.generate_scene; resamples = seed % 3."""
+    """A pure function of (cfg, seed), like parceldata.synth.scene.generate_scene; resamples = seed % 3."""
     delay = float(os.environ.get("PARCELDATA_FAKE_DELAY", "0"))
     if delay:
         time.sleep(delay)
@@ -332,7 +332,7 @@ _PEAK_RSS = """
 import resource, sys
 from pathlib import Path
 from test_generate_runner import FAKE, FRACTIONS, FakeCfg
-from synth.runner import RunSpec, generate_dataset
+from parceldata.synth.runner import RunSpec, generate_dataset
 
 if __name__ == "__main__":
     n, out = int(sys.argv[1]), Path(sys.argv[2])

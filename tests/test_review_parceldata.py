@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from eval.predictions import rle_run_lengths
+from parceldata.eval.predictions import rle_run_lengths
 from parceldata import io, masks, transforms, validate
 from parceldata.errors import FormatError
 from parceldata.schema import Rle
@@ -50,7 +50,7 @@ def test_validate_names_short_rle_counts_as_corrupt(toy_copy):
 
 
 def test_prediction_with_empty_rle_counts_is_refused():
-    from eval import predictions
+    from parceldata.eval import predictions
 
     entry = {"image_id": 1, "category_id": 1, "score": 0.9, "segmentation": {"size": [4, 4], "counts": ""}}
     with pytest.raises(FormatError, match="segmentation.counts"):
@@ -62,7 +62,7 @@ def test_prediction_with_empty_rle_counts_is_refused():
 
 @pytest.mark.parametrize("picked", ["x", None, [1], 1.5, True])
 def test_pick_log_refuses_a_non_integer_picked_id(tmp_path, picked):
-    from eval import evaluate as ev
+    from parceldata.eval import evaluate as ev
 
     log = {"rounds": [{"n_parcels": 2, "picks": [{
         "picked": picked, "success": True,
@@ -132,7 +132,7 @@ _GT = {"images": [{"id": 1, "width": 10, "height": 10}],
     ({"annotations": [dict(_GT["annotations"][0], category_id="1")]}, "annotations[0].category_id"),
 ])
 def test_malformed_coco_ground_truth_is_a_format_error(tmp_path, change, field):
-    from eval import evaluate as ev
+    from parceldata.eval import evaluate as ev
 
     gt, pred = tmp_path / "gt.json", tmp_path / "pred.json"
     gt.write_text(json.dumps({**_GT, **change}))
@@ -143,7 +143,7 @@ def test_malformed_coco_ground_truth_is_a_format_error(tmp_path, change, field):
 
 
 def test_wellformed_coco_ground_truth_still_scores(tmp_path):
-    from eval import evaluate as ev
+    from parceldata.eval import evaluate as ev
 
     gt, pred = tmp_path / "gt.json", tmp_path / "pred.json"
     gt.write_text(json.dumps(_GT))

@@ -10,10 +10,10 @@ from test_synth_sim import _box, _scene
 
 from parceldata import camera as cam
 from parceldata.errors import ConfigError
-from synth import assets
-from synth.config import load_config
-from synth.labelling import rasterize_triangles
-from synth.sim import Simulator
+from parceldata.synth import assets
+from parceldata.synth.config import load_config
+from parceldata.synth.labelling import rasterize_triangles
+from parceldata.synth.sim import Simulator
 
 
 def _egl_simulator(physics) -> Simulator:

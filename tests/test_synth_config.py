@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from parceldata.errors import ConfigError
-from synth.config import PRESETS, GeneratorConfig, config_from_dict, config_to_dict, load_config
+from parceldata.synth.config import PRESETS, GeneratorConfig, config_from_dict, config_to_dict, load_config
 
 
 def test_default_yaml_matches_the_dataclass_defaults():

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from parceldata import camera as cam
-from synth import assets
-from synth.config import load_config
-from synth.labelling import rasterize_triangles
-from synth.sim import Simulator, decode_segmentation
-from synth.spec import CameraSpec, ParcelSpec, SceneSpec, ShapeSpec, SupportSpec, TextureSpec, sample_light
+from parceldata.synth import assets
+from parceldata.synth.config import load_config
+from parceldata.synth.labelling import rasterize_triangles
+from parceldata.synth.sim import Simulator, decode_segmentation
+from parceldata.synth.spec import CameraSpec, ParcelSpec, SceneSpec, ShapeSpec, SupportSpec, TextureSpec, sample_light
 
 TEX = TextureSpec(seed=1, material="cardboard", base_rgb=(0.7, 0.5, 0.3), tape=False, tape_rgb=(1, 1, 1),
                   label=True, logo=False, logo_rgb=(1, 0, 0))
@@ -90,8 +90,8 @@ def test_floor_never_shows_through_a_support(layout):
     """The room's floor lies under the lowest support box, so no support top shares its plane: the
     bin floor and the platform reach z < 0, and coplanar faces z-fight in the renderer (rows of
     floor pixels used to show through them)."""
-    from synth.sim import ground_z
-    from synth.spec import sample_scene_spec, with_parcels
+    from parceldata.synth.sim import ground_z
+    from parceldata.synth.spec import sample_scene_spec, with_parcels
 
     cfg = load_config("default", overrides={"layout.shares": {layout: 1.0}, "image.width": 320,
                                             "image.height": 240})
@@ -114,7 +114,7 @@ def test_floor_never_shows_through_a_support(layout):
 
 
 def test_shadow_light_is_as_close_as_the_points_allow():
-    from synth.sim import MAX_LIGHT_DISTANCE_M, shadow_light_distance
+    from parceldata.synth.sim import MAX_LIGHT_DISTANCE_M, shadow_light_distance
 
     spec = _scene([], width=320, height=240)
     light = (0.3, -0.2, 0.9)

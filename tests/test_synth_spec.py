@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from parceldata import records
-from synth import assets
-from synth.config import load_config
-from synth.labelling import rasterize_triangles
-from synth.spec import sample_scene_spec
+from parceldata.synth import assets
+from parceldata.synth.config import load_config
+from parceldata.synth.labelling import rasterize_triangles
+from parceldata.synth.spec import sample_scene_spec
 
 
 def test_spec_is_deterministic_and_json_serialisable():

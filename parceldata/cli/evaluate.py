@@ -106,7 +106,7 @@ def table(metrics: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from eval import evaluate as ev
+    from parceldata.eval import evaluate as ev
     from parceldata import io
 
     if args.coco_gt is not None:

@@ -45,8 +45,8 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--shard-size", type=int, default=None, metavar="M",
                    help="scenes per worker process (default: automatic, at most 32)")
     p.add_argument("--scene-fn", default=None, metavar="MODULE:FUNCTION",
-                   help="a scene function with the signature of synth.scene.generate_scene "
-                        "(default: synth.scene:generate_scene); recorded in the config as 'scene_fn', "
+                   help="a scene function with the signature of parceldata.synth.scene.generate_scene "
+                        "(default: parceldata.synth.scene:generate_scene); recorded in the config as 'scene_fn', "
                         "so a folder made by another function is refused")
     return p
 
@@ -70,8 +70,8 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from synth.config import config_to_dict, load_config
-    from synth.runner import DEFAULT_SCENE_FN, RunSpec, generate_dataset
+    from parceldata.synth.config import config_to_dict, load_config
+    from parceldata.synth.runner import DEFAULT_SCENE_FN, RunSpec, generate_dataset
 
     if args.address and args.backend != "ray":
         raise ParcelDataError("--address only applies to --backend ray", field="--address")
