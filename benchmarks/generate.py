@@ -52,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _time_full(cfg, seeds: list[int], out: Path) -> list[float]:
-    from parceldata import io
     from parceldata.synth.scene import generate_scene
+
+    from parceldata import io
 
     times = []
     for i, seed in enumerate(seeds):

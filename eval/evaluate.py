@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pycocotools import mask as mask_utils
-
 from parceldata.eval import coco as coco_metrics_mod
 from parceldata.eval import detection, grasp, keypoints, predictions, regions, stability, top1
+from pycocotools import mask as mask_utils
+
 from parceldata import camera, io
 from parceldata.errors import FormatError
 
@@ -324,7 +324,7 @@ def region_grasp_errors(
 
 
 def read_pick_log(path: str | Path) -> tuple[list[float | None], list[stability.RoundOutcome]]:
-    """Read a pick log (format in datasets/README.md and docs/evaluate.md): per-pick stability shares and round outcomes."""
+    """Read a pick log (format: datasets/README.md): per-pick stability shares and round outcomes."""
     path = Path(path)
     data = io.read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("rounds"), list):

@@ -18,7 +18,6 @@ from functools import lru_cache
 import cv2
 import numpy as np
 import trimesh
-
 from parceldata.synth.spec import ShapeSpec, TextureSpec
 
 BOX_AXES: tuple[tuple[int, int], ...] = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))  # (axis, sign)

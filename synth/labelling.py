@@ -17,12 +17,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from parceldata.synth import assets
+from parceldata.synth.spec import SceneSpec
 
 from parceldata import camera, labels, masks
 from parceldata.labels import PickRule
 from parceldata.schema import Keypoint, Parcel, SortingFace
-from parceldata.synth import assets
-from parceldata.synth.spec import SceneSpec
 
 
 @dataclass(frozen=True)

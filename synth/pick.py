@@ -34,12 +34,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as p
-
-from parceldata.schema import Disturbance
 from parceldata.synth import assets
 from parceldata.synth.config import GeneratorConfig
 from parceldata.synth.sim import Simulator, pq_to_pose
 from parceldata.synth.spec import SceneSpec
+
+from parceldata.schema import Disturbance
 
 CLEAR_MARGIN_M = 0.005  # a parcel's box grown by this much: farther apart, two parcels cannot touch
 CHECK_EVERY = 4  # steps between two early-exit checks during a trial

@@ -18,8 +18,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from parceldata.errors import ParcelDataError
 from parceldata.synth.runner import RunSpec, SceneSummary, SceneTask, run_shard
+
+from parceldata.errors import ParcelDataError
 
 
 def import_ray() -> Any:

@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from parceldata.synth.seeds import assign_splits, check_fractions, scene_seed
 
 from parceldata import __version__, io
 from parceldata.errors import FormatError, ParcelDataError
@@ -62,7 +63,6 @@ from parceldata.schema import (
     Source,
     default_categories,
 )
-from parceldata.synth.seeds import assign_splits, check_fractions, scene_seed
 
 STATE_FILE = ".generate.json"
 CONFIG_FILE = "config.yaml"

@@ -17,17 +17,17 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from parceldata.synth import assets, sensor
+from parceldata.synth.config import GeneratorConfig
+from parceldata.synth.labelling import label_parcels, sorting_face_region
+from parceldata.synth.sim import SettleResult, Simulator
+from parceldata.synth.spec import SceneSpec, ShapeSpec, make_parcel, sample_scene_spec, sample_texture, with_parcels
 from scipy.spatial.transform import Rotation
 
 from parceldata import camera, geometry, io
 from parceldata.errors import ParcelDataError
 from parceldata.labels import PickRule
 from parceldata.schema import FORMAT_VERSION, Camera, Conditions, Lighting, Scene, SceneFiles, SimInfo
-from parceldata.synth import assets, sensor
-from parceldata.synth.config import GeneratorConfig
-from parceldata.synth.labelling import label_parcels, sorting_face_region
-from parceldata.synth.sim import SettleResult, Simulator
-from parceldata.synth.spec import SceneSpec, ShapeSpec, make_parcel, sample_scene_spec, sample_texture, with_parcels
 
 SCENE_FILES = SceneFiles(rgb="rgb.png", depth="depth.png", depth_clean="depth_clean.png",
                          instances="instances.png", regions="regions.png")

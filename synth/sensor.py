@@ -18,7 +18,6 @@ function of its inputs and the ``numpy.random.Generator`` passed in:
 from __future__ import annotations
 
 import numpy as np
-
 from parceldata.synth.config import SensorConfig
 
 

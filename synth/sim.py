@@ -17,11 +17,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import pybullet as p
-
-from parceldata.errors import ConfigError
 from parceldata.synth import assets
 from parceldata.synth.config import PhysicsConfig
 from parceldata.synth.spec import CameraSpec, LightSpec, ParcelSpec, SceneSpec
+
+from parceldata.errors import ConfigError
 
 GRAVITY = -9.81
 FLOOR_RGB = (0.55, 0.55, 0.52)

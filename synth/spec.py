@@ -15,10 +15,10 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from parceldata.synth.config import GeneratorConfig
 from scipy.spatial.transform import Rotation
 
 from parceldata import camera as cam
-from parceldata.synth.config import GeneratorConfig
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from parceldata.eval import coco as ecoco
+from parceldata.eval import detection
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from parceldata.eval import coco as ecoco
-from parceldata.eval import detection
 from parceldata.cli import main
 
 FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "coco_val2014_100"

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from parceldata.eval import evaluate as ev
+
 from parceldata import io
 from parceldata.cli import main
 from parceldata.exporters.coco import build_coco
@@ -214,9 +214,8 @@ def test_pick_log_and_runs(toy, tmp_path):
 
 
 def test_rle_parser_agrees_with_pycocotools_and_refuses_corrupt_counts():
-    from pycocotools import mask as mask_utils
-
     from parceldata.eval import predictions
+    from pycocotools import mask as mask_utils
 
     rng = np.random.default_rng(0)
     for _ in range(30):

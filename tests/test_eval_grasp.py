@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from parceldata.eval import grasp
+
 from parceldata import camera, geometry
 
 W, H = 160, 120

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from parceldata.eval import order
+
 from parceldata import camera
 from parceldata.errors import ConfigError
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from parceldata.eval import keypoints, regions, top1
 
 

@@ -6,9 +6,8 @@ import itertools
 
 import numpy as np
 import pytest
-from pycocotools import mask as mask_utils
-
 from parceldata.eval import latency, stability
+from pycocotools import mask as mask_utils
 
 
 def test_paired_iou_is_the_diagonal_of_pycocotools_iou():

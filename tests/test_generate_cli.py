@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 import yaml
+from parceldata.synth import runner
 from test_generate_runner import FAKE, tree_bytes
 
 from parceldata import io
 from parceldata.cli import main
 from parceldata.validate import validate_dataset
-from parceldata.synth import runner
 
 
 def cli(*argv: str) -> int:

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from parceldata.synth import runner
+from parceldata.synth.seeds import SPLIT_CODES, assign_splits, check_fractions, scene_seed, split_of_seed
 
 from parceldata import io, testing
 from parceldata.errors import ConfigError, ParcelDataError
 from parceldata.schema import SPLITS, SimInfo
 from parceldata.validate import validate_dataset
-from parceldata.synth import runner
-from parceldata.synth.seeds import SPLIT_CODES, assign_splits, check_fractions, scene_seed, split_of_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 FRACTIONS = {"train": 0.6, "val": 0.2, "test": 0.2}

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
-
 from parceldata.eval.predictions import rle_run_lengths
+
 from parceldata import io, masks, transforms, validate
 from parceldata.errors import FormatError
 from parceldata.schema import Rle

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from parceldata.synth import assets
+from parceldata.synth.config import load_config
+from parceldata.synth.labelling import rasterize_triangles
+from parceldata.synth.sim import Simulator
 
 # The same small scene builders as the simulator tests use (tests/ is on sys.path under pytest).
 from test_synth_sim import _box, _scene
 
 from parceldata import camera as cam
 from parceldata.errors import ConfigError
-from parceldata.synth import assets
-from parceldata.synth.config import load_config
-from parceldata.synth.labelling import rasterize_triangles
-from parceldata.synth.sim import Simulator
 
 
 def _egl_simulator(physics) -> Simulator:

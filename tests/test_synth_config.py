@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from parceldata.synth.config import PRESETS, GeneratorConfig, config_from_dict, config_to_dict, load_config
 
 from parceldata.errors import ConfigError
-from parceldata.synth.config import PRESETS, GeneratorConfig, config_from_dict, config_to_dict, load_config
 
 
 def test_default_yaml_matches_the_dataclass_defaults():

@@ -7,11 +7,11 @@ import sys
 
 import numpy as np
 import pytest
+from parceldata.synth.config import config_to_dict, load_config
+from parceldata.synth.scene import generate_scene
 
 from parceldata import camera, io, labels, masks, validate
 from parceldata.schema import Counts, Manifest, Source, default_categories
-from parceldata.synth.config import config_to_dict, load_config
-from parceldata.synth.scene import generate_scene
 
 SEEDS = (0, 1, 2, 3)
 
@@ -133,7 +133,8 @@ def _bytes(g) -> list[bytes]:
 
 def test_same_seed_same_bytes_in_another_process(tiny_scenes):
     _, gens = tiny_scenes
-    code = ("import sys, hashlib; from parceldata.synth.config import load_config; from parceldata.synth.scene import generate_scene;"
+    code = ("import sys, hashlib; from parceldata.synth.config import load_config; "
+            "from parceldata.synth.scene import generate_scene;"
             "from parceldata import io; g = generate_scene(load_config('tiny'), scene_id='000001', split='train',"
             " seed=1); a = g.arrays; h = hashlib.sha256(io.dumps(g.scene));"
             "[h.update(io.encode_png(x)) for x in (a.rgb, a.depth, a.depth_clean, a.instances, a.regions)];"

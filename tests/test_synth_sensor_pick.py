@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from parceldata import camera as cam
 from parceldata.synth.config import load_config
 from parceldata.synth.pick import pick_labels
 from parceldata.synth.sensor import axial_sigma, depth_edges, sensor_depth
 from parceldata.synth.sim import Simulator
+
+from parceldata import camera as cam
 
 K = cam.intrinsics_from_fov(200, 150, 60.0)
 

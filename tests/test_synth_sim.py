@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from parceldata import camera as cam
 from parceldata.synth import assets
 from parceldata.synth.config import load_config
 from parceldata.synth.labelling import rasterize_triangles
 from parceldata.synth.sim import Simulator, decode_segmentation
 from parceldata.synth.spec import CameraSpec, ParcelSpec, SceneSpec, ShapeSpec, SupportSpec, TextureSpec, sample_light
+
+from parceldata import camera as cam
 
 TEX = TextureSpec(seed=1, material="cardboard", base_rgb=(0.7, 0.5, 0.3), tape=False, tape_rgb=(1, 1, 1),
                   label=True, logo=False, logo_rgb=(1, 0, 0))

@@ -6,12 +6,12 @@ import json
 
 import numpy as np
 import pytest
-
-from parceldata import records
 from parceldata.synth import assets
 from parceldata.synth.config import load_config
 from parceldata.synth.labelling import rasterize_triangles
 from parceldata.synth.spec import sample_scene_spec
+
+from parceldata import records
 
 
 def test_spec_is_deterministic_and_json_serialisable():

@@ -106,8 +106,8 @@ def table(metrics: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from parceldata.eval import evaluate as ev
     from parceldata import io
+    from parceldata.eval import evaluate as ev
 
     if args.coco_gt is not None:
         if args.pred is None:
