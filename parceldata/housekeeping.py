@@ -17,7 +17,7 @@ import numpy as np
 
 from parceldata import io, records
 from parceldata.errors import ParcelDataError
-from parceldata.importers.common import write_manifest_for
+from parceldata.formats.manifest import write_manifest_for
 from parceldata.schema import SPLITS, Scene
 
 

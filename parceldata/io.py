@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from parceldata import records
-from parceldata.errors import FormatError
+from parceldata.errors import FormatError, ParcelDataError
 from parceldata.schema import Manifest, Scene
 
 MANIFEST = "dataset.json"
@@ -204,16 +204,29 @@ def check_scene_id(scene_id: str) -> str:
     return scene_id
 
 
-def safe_join(root: str | Path, rel: str, *, file: str | Path | None = None, field: str | None = None) -> Path:
-    """``root / rel``, refusing absolute paths and ``..`` that escape ``root``."""
-    root = Path(root).resolve()
-    if not isinstance(rel, str) or not rel or os.path.isabs(rel) or rel.startswith(("/", "\\")) \
-            or re.match(r"^[A-Za-z]:", rel):
-        raise FormatError(f"path {rel!r} must be relative to {root}", file=file, field=field)
-    p = (root / rel).resolve()
-    if p != root and root not in p.parents:
-        raise FormatError(f"path {rel!r} escapes {root}", file=file, field=field,
-                          hint="annotation paths must stay inside the dataset folder")
+def safe_join(root: str | Path, rel: Any, *, base: str | Path | None = None, file: str | Path | None = None,
+              field: str | None = None, folder: str = "folder",
+              error: type[ParcelDataError] = FormatError) -> Path:
+    """``base / rel`` (``base`` defaults to ``root``) resolved, symlinks followed, refused unless it
+    lies inside ``root``.
+
+    ``rel`` comes from a file (``file``, ``field``): absolute paths, drive letters, NUL bytes and ``..``
+    that escape ``root`` are refused; Windows separators are accepted. ``folder`` names ``root`` in the
+    messages ("source folder"); ``error`` is the error type raised (an importer passes AnnotationError).
+    """
+    root_r = Path(root).resolve()
+    if not isinstance(rel, str) or not rel.strip():
+        raise error(f"expected a relative file path, got {rel!r:.60}", file=file, field=field)
+    if "\x00" in rel:
+        raise error("path contains a NUL byte", file=file, field=field)
+    norm = rel.replace("\\", "/")
+    if norm.startswith("/") or os.path.isabs(norm) or re.match(r"^[A-Za-z]:", norm):
+        raise error(f"absolute path {rel!r} refused: paths must be relative to the {folder} {root_r}",
+                    file=file, field=field)
+    p = (Path(root_r if base is None else base) / norm).resolve()
+    if p != root_r and root_r not in p.parents:
+        raise error(f"path {rel!r} escapes the {folder} {root_r}", file=file, field=field,
+                    hint=f"paths must stay inside the {folder}")
     return p
 
 
@@ -347,7 +360,7 @@ class Dataset:
     def scene_ids(self) -> list[str]:
         """All scene ids, in split order (train, val, test, others) and then as listed."""
         out: list[str] = []
-        for name in sorted(self.manifest.splits, key=_split_key):
+        for name in sorted(self.manifest.splits, key=split_key):
             out.extend(self.manifest.splits[name])
         return out
 
@@ -371,6 +384,6 @@ class Dataset:
         return len(self.scene_ids)
 
 
-def _split_key(name: str) -> tuple[int, str]:
+def split_key(name: str) -> tuple[int, str]:
     order = {"train": 0, "val": 1, "test": 2}
     return (order.get(name, 3), name)

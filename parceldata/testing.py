@@ -15,20 +15,16 @@ from pathlib import Path
 import numpy as np
 
 from parceldata import camera, geometry, io, labels, masks
+from parceldata.formats.manifest import write_manifest_for
 from parceldata.schema import (
-    FORMAT_NAME,
     FORMAT_VERSION,
     Camera,
     Conditions,
-    Counts,
     Lighting,
-    Manifest,
     Parcel,
     Scene,
     SceneFiles,
     SortingFace,
-    Source,
-    default_categories,
 )
 
 _FILES = SceneFiles(rgb="rgb.png", depth="depth.png", depth_clean="depth_clean.png",
@@ -182,7 +178,6 @@ def make_toy_dataset(root: str | Path, n_scenes: int = 2, seed: int = 0, size: t
     """Write a valid toy dataset of ``n_scenes`` scenes to ``root`` and return ``root``."""
     root = Path(root)
     ss = np.random.SeedSequence(seed)
-    ids, per_cat, n_parcels = [], {"box": 0}, 0
     splits: dict[str, list[str]] = {"train": [], "val": [], "test": []}
     for i, child in enumerate(ss.spawn(n_scenes)):
         sid = f"{i:06d}"
@@ -190,16 +185,8 @@ def make_toy_dataset(root: str | Path, n_scenes: int = 2, seed: int = 0, size: t
         scene, arrays = make_toy_scene(sid, np.random.default_rng(child), size=size, n_boxes=n_boxes,
                                        split=split, seed=int(child.generate_state(1)[0]))
         io.write_scene(root, scene, arrays)
-        ids.append(sid)
         splits[split].append(sid)
-        per_cat["box"] += len(scene.parcels)
-        n_parcels += len(scene.parcels)
     config = {"toy": True, "n_scenes": n_scenes, "seed": seed, "size": list(size), "n_boxes": n_boxes}
-    manifest = Manifest(format=FORMAT_NAME, format_version=FORMAT_VERSION, name=root.name,
-                        categories=default_categories(), splits={k: v for k, v in splits.items() if v},
-                        counts=Counts(scenes=len(ids), parcels=n_parcels, per_category=per_cat),
-                        source=Source(kind="synth", config=config, config_hash=io.config_hash(config)),
-                        code_version="parceldata 0.1.0 (toy)",
-                        absent_fields=("disturbance_if_removed", "safe_to_pick"))
-    io.write_manifest(root, manifest)
+    write_manifest_for(root, name=root.name, kind="synth", config=config,
+                       splits={k: v for k, v in splits.items() if v})
     return root

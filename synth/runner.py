@@ -28,7 +28,6 @@ aggregates counts as scenes finish, and builds the manifest from the plan.
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import fcntl
 import importlib
 import math
@@ -49,26 +48,15 @@ from typing import Any
 import yaml
 from parceldata.synth.seeds import assign_splits, check_fractions, scene_seed
 
-from parceldata import __version__, io
+from parceldata import io
 from parceldata.errors import FormatError, ParcelDataError
-from parceldata.schema import (
-    CATEGORIES,
-    FORMAT_NAME,
-    FORMAT_VERSION,
-    SPLITS,
-    Counts,
-    Manifest,
-    Parcel,
-    Scene,
-    Source,
-    default_categories,
-)
+from parceldata.formats import manifest as manifest_format
+from parceldata.schema import FORMAT_VERSION, SPLITS, Manifest, Scene
 
 STATE_FILE = ".generate.json"
 CONFIG_FILE = "config.yaml"
 DEFAULT_SCENE_FN = "parceldata.synth.scene:generate_scene"
 MAX_SHARD = 32  # scenes per worker process, at most
-_OPTIONAL_PARCEL_FIELDS = tuple(f.name for f in dataclasses.fields(Parcel))
 
 
 # ------------------------------------------------------------------------------------- plan ---
@@ -116,13 +104,12 @@ class SceneSummary:
     parcels: int
     per_category: tuple[tuple[str, int], ...]
     resamples: int
-    present_fields: tuple[str, ...]  # Parcel fields that are not null in at least one parcel
+    present_fields: tuple[str, ...]  # fields (dotted when nested) not null in at least one parcel
 
     @staticmethod
     def of(scene: Scene, resamples: int) -> SceneSummary:
         cats = Counter(p.category for p in scene.parcels)
-        present = tuple(f for f in _OPTIONAL_PARCEL_FIELDS
-                        if any(getattr(p, f) is not None for p in scene.parcels))
+        present = manifest_format.present_fields(scene.parcels)
         return SceneSummary(scene_id=scene.scene_id, split=scene.split, parcels=len(scene.parcels),
                             per_category=tuple(sorted(cats.items())), resamples=int(resamples),
                             present_fields=present)
@@ -450,18 +437,12 @@ class RunResult:
     manifest: Manifest
 
 
-class _Totals:
-    def __init__(self) -> None:
-        self.parcels = 0
-        self.resamples = 0
-        self.per_category: Counter[str] = Counter()
-        self.present: set[str] = set()
+class _Totals(manifest_format.Totals):
+    """The manifest's totals, fed with the workers' scene summaries."""
 
-    def add(self, s: SceneSummary) -> None:
-        self.parcels += s.parcels
-        self.resamples += s.resamples
-        self.per_category.update(dict(s.per_category))
-        self.present.update(s.present_fields)
+    def add_summary(self, s: SceneSummary) -> None:
+        self.add(parcels=s.parcels, per_category=dict(s.per_category), resamples=s.resamples,
+                 present=s.present_fields)
 
 
 def _verify_finished(out: Path, n_scenes: int, splits: list[str], spec: RunSpec,
@@ -489,14 +470,8 @@ def build_manifest(spec: RunSpec, splits: list[str], totals: _Totals) -> Manifes
     by_split: dict[str, list[str]] = {name: [] for name in SPLITS if name in spec.split_fractions}
     for i, s in enumerate(splits):
         by_split[s].append(scene_id_of(i))
-    absent = tuple(f for f in _OPTIONAL_PARCEL_FIELDS if f not in totals.present) if totals.parcels else ()
-    per_cat = {c: int(totals.per_category.get(c, 0)) for c in CATEGORIES}
-    return Manifest(format=FORMAT_NAME, format_version=FORMAT_VERSION, name=spec.name,
-                    categories=default_categories(), splits=by_split,
-                    counts=Counts(scenes=len(splits), parcels=totals.parcels, per_category=per_cat,
-                                  resamples=totals.resamples),
-                    source=Source(kind="synth", config=spec.source_config, config_hash=spec.config_hash),
-                    code_version=f"parceldata {__version__}", absent_fields=absent)
+    return manifest_format.build_manifest(name=spec.name, kind="synth", config=spec.source_config,
+                                          splits=by_split, totals=totals)
 
 
 def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: int = 1,
@@ -541,7 +516,7 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
         done, kept = _verify_finished(out, n_scenes, splits, spec, log)
         totals = _Totals()
         for s in kept:
-            totals.add(s)
+            totals.add_summary(s)
         todo = n_scenes - sum(done)
         if kept:
             log(f"resuming: {len(kept)} scene(s) already finished, {todo} to make")
@@ -573,7 +548,7 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
             lines = _Lines(todo, log) if progress is None and bar.disable else None
             try:
                 for s in stream:
-                    totals.add(s)
+                    totals.add_summary(s)
                     bar.update(1)
                     if lines is not None:
                         lines.update()

@@ -62,9 +62,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from parceldata.errors import ParcelDataError
-    from parceldata.importers import common
+    from parceldata.importers import categories
 
-    label_map = common.parse_label_map(args.label_map)
+    label_map = categories.parse_label_map(args.label_map)
     scale = args.depth_scale
     if scale is not None and not scale > 0:
         raise ParcelDataError("--depth-scale must be positive", field="--depth-scale")

@@ -37,7 +37,7 @@ def prepare_out(out: str | Path, fmt: str) -> Path:
 def scenes(root: str | Path, split: str | None) -> Iterator[tuple[io.Dataset, str, Scene]]:
     """(dataset, split name, scene) for every scene of ``split`` (all splits if None)."""
     ds = io.Dataset(root)
-    names = [split] if split else sorted(ds.manifest.splits, key=io._split_key)
+    names = [split] if split else sorted(ds.manifest.splits, key=io.split_key)
     for name in names:
         for sid in progress(ds.split(name), desc=f"export {name}", unit="scene"):
             yield ds, name, ds.scene(sid)

@@ -19,8 +19,11 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from parceldata.errors import AnnotationError
-from parceldata.importers import common
-from parceldata.importers.common import Annotated, Capture, check_type, need
+from parceldata.formats import camerafile
+from parceldata.importers import capture, categories, fields
+from parceldata.importers.capture import Annotated, Capture
+from parceldata.importers.fields import check_type, need
+from parceldata.importers.writer import ImportWriter
 from parceldata.progress import progress
 
 
@@ -125,7 +128,7 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
     root = Path(images)
     if not root.is_dir():
         raise AnnotationError("--images folder does not exist", file=root)
-    data = common._read_json(path)
+    data = fields.read_json(path)
     if not isinstance(data, dict):
         raise AnnotationError(f"a COCO file is a JSON object, got {type(data).__name__}", file=path)
     imgs = need(data, "images", list, file=path, field="images")
@@ -136,7 +139,7 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
     for i, c in enumerate(cats):
         f = f"categories[{i}]"
         cid = need(c, "id", int, file=path, field=f"{f}.id")
-        cat_of[cid] = common.category_of(need(c, "name", str, file=path, field=f"{f}.name"), label_map, file=path,
+        cat_of[cid] = categories.category_of(need(c, "name", str, file=path, field=f"{f}.name"), label_map, file=path,
                                          field=f"{f}.name")
     by_image: dict[int, list[tuple[int, dict]]] = {}
     for i, a in enumerate(anns):
@@ -145,9 +148,9 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
         by_image.setdefault(iid, []).append((i, a))
     K_cli, K_size = None, None
     if intrinsics is not None:
-        K_cli, kw, kh = common.load_intrinsics(intrinsics)
+        K_cli, kw, kh = camerafile.read_intrinsics(intrinsics)
         K_size = (kw, kh)
-    T_cli = common.load_pose(T_world_cam) if T_world_cam is not None else None
+    T_cli = camerafile.read_pose(T_world_cam) if T_world_cam is not None else None
     options = {"source": str(path), "images": str(root), "label_map": label_map,
                "depth_dir": None if depth_dir is None else str(depth_dir),
                "intrinsics": None if intrinsics is None else str(intrinsics), "depth_scale": depth_scale,
@@ -162,17 +165,17 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
     if unknown:
         raise AnnotationError(f"annotations refer to image_id {unknown[0]}, which is not in images[]", file=path,
                               field="annotations")
-    writer = common.ImportWriter(out, importer="coco", options=options, seed=seed, split=split, append=append)
+    writer = ImportWriter(out, importer="coco", options=options, seed=seed, split=split, append=append)
     crowd = 0
     for i, im in progress(list(enumerate(imgs)), desc="import coco", unit="image"):
         f = f"images[{i}]"
         iid = im["id"]
         fname = need(im, "file_name", str, file=path, field=f"{f}.file_name")
-        img_file = common.resolve_inside(root, root, fname, file=path, field=f"{f}.file_name")
+        img_file = fields.source_path(root, fname, file=path, field=f"{f}.file_name")
         if not img_file.is_file():
             raise AnnotationError(f"image {img_file} does not exist", file=path, field=f"{f}.file_name",
                                   hint="--images must be the folder file_name is relative to")
-        rgb = common.load_rgb(img_file, file=path, field=f"{f}.file_name")
+        rgb = capture.load_rgb(img_file, file=path, field=f"{f}.file_name")
         h, w = rgb.shape[:2]
         for key, val in (("height", h), ("width", w)):
             if im.get(key) is not None and check_type(im[key], int, file=path, field=f"{f}.{key}") != val:
@@ -182,9 +185,9 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
         if cam is not None:
             check_type(cam, dict, file=path, field=f"{f}.camera")
             if K is None and cam.get("K") is not None:
-                K = common._matrix(cam["K"], 3, 3, file=path, field=f"{f}.camera.K")
+                K = fields.matrix(cam["K"], 3, 3, file=path, field=f"{f}.camera.K")
             if T is None and cam.get("T_world_cam") is not None:
-                T = common._matrix(cam["T_world_cam"], 4, 4, file=path, field=f"{f}.camera.T_world_cam")
+                T = fields.matrix(cam["T_world_cam"], 4, 4, file=path, field=f"{f}.camera.T_world_cam")
             if scale is None and cam.get("depth_scale") is not None:
                 scale = float(check_type(cam["depth_scale"], (int, float), file=path, field=f"{f}.camera.depth_scale"))
                 if scale <= 0:
@@ -194,17 +197,17 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
                                   file=path, field=f"{f}.file_name")
         depth_file = None
         if im.get("depth_file") is not None:
-            depth_file = common.resolve_inside(root, root, im["depth_file"], file=path, field=f"{f}.depth_file")
+            depth_file = fields.source_path(root, im["depth_file"], file=path, field=f"{f}.depth_file")
             if not depth_file.is_file():
                 raise AnnotationError(f"depth file {depth_file} does not exist", file=path, field=f"{f}.depth_file")
         else:
-            depth_file = common.find_depth(img_file, Path(depth_dir) if depth_dir else None)
+            depth_file = capture.find_depth(img_file, Path(depth_dir) if depth_dir else None)
         depth = None
         if depth_file is not None:
             if K is None:
                 raise AnnotationError(f"found depth {depth_file} but no camera intrinsics", file=path, field=f,
                                       hint="pass --intrinsics K.json ({width, height, fx, fy, cx, cy})")
-            depth = common.load_depth(depth_file, scale if scale is not None else 0.001, (h, w))
+            depth = capture.load_depth(depth_file, scale if scale is not None else 0.001, (h, w))
         parcels = []
         for j, a in by_image.get(iid, []):
             fa = f"annotations[{j}]"

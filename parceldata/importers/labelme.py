@@ -24,8 +24,11 @@ import numpy as np
 
 from parceldata.derive import polygon_mask
 from parceldata.errors import AnnotationError
-from parceldata.importers import common
-from parceldata.importers.common import Annotated, Capture, check_type, need, points_array
+from parceldata.formats import camerafile
+from parceldata.importers import capture, categories, fields
+from parceldata.importers.capture import Annotated, Capture
+from parceldata.importers.fields import check_type, need, points_array
+from parceldata.importers.writer import ImportWriter
 from parceldata.progress import progress
 
 FACE_LABELS = ("face", "sorting_face")
@@ -72,7 +75,7 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
                  T_world_cam: np.ndarray | None) -> tuple[Capture, int] | None:
     """One Labelme file -> (Capture, number of skipped shapes), or None for a JSON object that is
     plainly not a Labelme file (no ``shapes`` and no ``imagePath``: an intrinsics file, say)."""
-    data = common._read_json(path)
+    data = fields.read_json(path)
     if not isinstance(data, dict):
         raise AnnotationError(f"a Labelme file is a JSON object, got {type(data).__name__}", file=path)
     if "shapes" not in data and "imagePath" not in data:
@@ -87,9 +90,9 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
         check_type(extra, dict, file=path, field="parceldata")
     img_file = None
     if image_path is not None and image_path != "":
-        img_file = common.resolve_inside(root, path.parent, image_path, file=path, field="imagePath")
+        img_file = fields.source_path(root, image_path, base=path.parent, file=path, field="imagePath")
     if img_file is not None and img_file.is_file():
-        rgb = common.load_rgb(img_file, file=path, field="imagePath")
+        rgb = capture.load_rgb(img_file, file=path, field="imagePath")
     elif image_data:
         rgb = _decode_image_data(image_data, file=path)
     elif img_file is not None:
@@ -104,19 +107,19 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
 
     # Camera and depth: the CLI's --intrinsics / --T-world-cam win over what an export stored.
     if K is None and extra is not None and extra.get("K") is not None and extra.get("camera_model") != "nominal":
-        K = common._matrix(extra["K"], 3, 3, file=path, field="parceldata.K")
+        K = fields.matrix(extra["K"], 3, 3, file=path, field="parceldata.K")
         K_size = (w, h)
     if T_world_cam is None and extra is not None and extra.get("T_world_cam") is not None:
-        T_world_cam = common._matrix(extra["T_world_cam"], 4, 4, file=path, field="parceldata.T_world_cam")
+        T_world_cam = fields.matrix(extra["T_world_cam"], 4, 4, file=path, field="parceldata.T_world_cam")
     depth_file = None
     if extra is not None and extra.get("depth_file") is not None:
-        depth_file = common.resolve_inside(root, path.parent, extra["depth_file"], file=path,
+        depth_file = fields.source_path(root, extra["depth_file"], base=path.parent, file=path,
                                            field="parceldata.depth_file")
         if not depth_file.is_file():
             raise AnnotationError(f"depth file {depth_file} does not exist", file=path, field="parceldata.depth_file")
     elif img_file is not None:
-        depth_file = common.find_depth(img_file, depth_dir)
-    depth = common.load_capture_depth(depth_file, K, K_size, depth_scale, (h, w), file=path, field="imagePath")
+        depth_file = capture.find_depth(img_file, depth_dir)
+    depth = capture.load_capture_depth(depth_file, K, K_size, depth_scale, (h, w), file=path, field="imagePath")
 
     groups: dict[Any, dict[str, Any]] = {}
     order: list[Any] = []
@@ -156,7 +159,7 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
             else:
                 g["amodal"] = mask | g.get("amodal", np.zeros((h, w), bool))
             continue
-        cat = common.category_of(label, label_map, file=path, field=f"{f}.label")
+        cat = categories.category_of(label, label_map, file=path, field=f"{f}.label")
         key = ("g", gid) if gid is not None else ("s", i)
         g = groups.setdefault(key, {"cats": [], "mask": np.zeros((h, w), bool)})
         if key not in order:
@@ -191,11 +194,11 @@ def import_dir(src: str | Path, out: str | Path, *, label_map: dict[str, str] | 
                    if p.is_file() and out_r not in p.resolve().parents)
     if not files:
         raise AnnotationError("no Labelme *.json files found", file=src)
-    K, K_size, T = common.load_camera_files(intrinsics, T_world_cam)
+    K, K_size, T = camerafile.read_camera_files(intrinsics, T_world_cam)
     options = {"source": str(src), "label_map": label_map or {}, "depth_dir": None if depth_dir is None else
                str(depth_dir), "intrinsics": None if intrinsics is None else str(intrinsics),
                "depth_scale": depth_scale, "T_world_cam": None if T_world_cam is None else str(T_world_cam)}
-    writer = common.ImportWriter(out, importer="labelme", options=options, seed=seed, split=split, append=append)
+    writer = ImportWriter(out, importer="labelme", options=options, seed=seed, split=split, append=append)
     skipped = not_labelme = 0
     for path in progress(files, desc="import labelme", unit="file"):
         got = read_capture(path, src, scene_id=writer.new_scene_id(path.stem), label_map=label_map or {},

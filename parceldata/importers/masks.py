@@ -21,8 +21,10 @@ import cv2
 import numpy as np
 
 from parceldata.errors import AnnotationError, ParcelDataError
-from parceldata.importers import common
-from parceldata.importers.common import Annotated, Capture
+from parceldata.formats import camerafile
+from parceldata.importers import capture
+from parceldata.importers.capture import Annotated, Capture
+from parceldata.importers.writer import ImportWriter
 from parceldata.progress import progress
 from parceldata.schema import CATEGORIES
 
@@ -64,7 +66,7 @@ def read_capture(rgb_file: Path, mask_files: list[Path], depth_file: Path | None
                  label_map: dict[str, str], category: str | None) -> Capture:
     if not rgb_file.is_file():
         raise AnnotationError("RGB image does not exist", file=rgb_file, field="--rgb")
-    rgb = common.load_rgb(rgb_file, file=rgb_file, field="--rgb")
+    rgb = capture.load_rgb(rgb_file, file=rgb_file, field="--rgb")
     h, w = rgb.shape[:2]
     if K_size != (w, h):
         raise AnnotationError(f"intrinsics are for {K_size[0]}x{K_size[1]} but the image is {w}x{h}", file=rgb_file,
@@ -73,7 +75,7 @@ def read_capture(rgb_file: Path, mask_files: list[Path], depth_file: Path | None
     if depth_file is not None:
         if not depth_file.is_file():
             raise AnnotationError("depth image does not exist", file=depth_file, field="--depth")
-        depth = common.load_depth(depth_file, depth_scale, (h, w))
+        depth = capture.load_depth(depth_file, depth_scale, (h, w))
     if not mask_files:
         raise AnnotationError("no mask files matched --masks", file=rgb_file, field="--masks")
     parcels = []
@@ -83,7 +85,7 @@ def read_capture(rgb_file: Path, mask_files: list[Path], depth_file: Path | None
             continue
         parcels.append(Annotated(category=category_from_name(mf.stem, label_map, category, file=mf), mask=m))
     return Capture(scene_id=scene_id, source_file=str(rgb_file), rgb=rgb, depth_mm=depth, K=K,
-                   T_world_cam=T_world_cam, parcels=common.order_by_depth(parcels, depth))
+                   T_world_cam=T_world_cam, parcels=capture.order_by_depth(parcels, depth))
 
 
 def import_masks(out: str | Path, *, rgb: str, masks: str, intrinsics: str | Path, depth: str | None = None,
@@ -93,8 +95,8 @@ def import_masks(out: str | Path, *, rgb: str, masks: str, intrinsics: str | Pat
     """Import one capture, or many with ``{stem}`` patterns (module docstring)."""
     if category is not None and category not in CATEGORIES:
         raise ParcelDataError(f"--category {category!r} is not one of {', '.join(CATEGORIES)}", field="--category")
-    K, kw, kh = common.load_intrinsics(intrinsics)
-    T = common.load_pose(T_world_cam) if T_world_cam is not None else None
+    K, kw, kh = camerafile.read_intrinsics(intrinsics)
+    T = camerafile.read_pose(T_world_cam) if T_world_cam is not None else None
     rgb_path = Path(rgb)
     if rgb_path.is_dir():
         rgb_files = sorted(p for p in rgb_path.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
@@ -114,7 +116,7 @@ def import_masks(out: str | Path, *, rgb: str, masks: str, intrinsics: str | Pat
     options = {"rgb": rgb, "masks": masks, "depth": depth, "intrinsics": str(intrinsics), "depth_scale": depth_scale,
                "T_world_cam": None if T_world_cam is None else str(T_world_cam), "label_map": label_map or {},
                "category": category}
-    writer = common.ImportWriter(out, importer="masks", options=options, seed=seed, split=split, append=append)
+    writer = ImportWriter(out, importer="masks", options=options, seed=seed, split=split, append=append)
     for f in progress(rgb_files, desc="import masks", unit="capture"):
         stem = f.stem
         mask_files = _expand(masks, stem)

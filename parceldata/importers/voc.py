@@ -18,8 +18,10 @@ from typing import Any
 import numpy as np
 
 from parceldata.errors import AnnotationError
-from parceldata.importers import common
-from parceldata.importers.common import Annotated, Capture
+from parceldata.formats import camerafile
+from parceldata.importers import capture, categories, fields
+from parceldata.importers.capture import Annotated, Capture
+from parceldata.importers.writer import ImportWriter
 from parceldata.progress import progress
 
 
@@ -68,11 +70,11 @@ def read_capture(path: Path, root: Path, images_dir: Path | None, *, scene_id: s
     ann = parse_xml(path)
     filename = _text(ann, "filename", file=path, field="annotation.filename")
     base = images_dir if images_dir is not None else path.parent
-    img_file = common.resolve_inside(root, base, filename, file=path, field="annotation.filename")
+    img_file = fields.source_path(root, filename, base=base, file=path, field="annotation.filename")
     if not img_file.is_file():
         raise AnnotationError(f"image {img_file} does not exist", file=path, field="annotation.filename",
                               hint="pass --images DIR if the images are in another folder")
-    rgb = common.load_rgb(img_file, file=path, field="annotation.filename")
+    rgb = capture.load_rgb(img_file, file=path, field="annotation.filename")
     h, w = rgb.shape[:2]
     size = ann.find("size")
     if size is not None and size.find("width") is not None and size.find("height") is not None:
@@ -81,12 +83,12 @@ def read_capture(path: Path, root: Path, images_dir: Path | None, *, scene_id: s
         if (sw, sh) != (w, h) and (sw, sh) != (0, 0):
             raise AnnotationError(f"size is {sw:g}x{sh:g} but the image is {w}x{h}", file=path,
                                   field="annotation.size")
-    depth = common.load_capture_depth(common.find_depth(img_file, depth_dir), K, K_size, depth_scale, (h, w),
+    depth = capture.load_capture_depth(capture.find_depth(img_file, depth_dir), K, K_size, depth_scale, (h, w),
                                       file=path)
     parcels = []
     for i, obj in enumerate(ann.findall("object")):
         f = f"annotation.object[{i}]"
-        cat = common.category_of(_text(obj, "name", file=path, field=f"{f}.name"), label_map, file=path,
+        cat = categories.category_of(_text(obj, "name", file=path, field=f"{f}.name"), label_map, file=path,
                                  field=f"{f}.name")
         box = obj.find("bndbox")
         if box is None:
@@ -103,7 +105,7 @@ def read_capture(path: Path, root: Path, images_dir: Path | None, *, scene_id: s
             mask[r0:r1 + 1, c0:c1 + 1] = True
         parcels.append(Annotated(category=cat, mask=mask))
     return Capture(scene_id=scene_id, source_file=str(path), rgb=rgb, depth_mm=depth, K=K,
-                   T_world_cam=T_world_cam, parcels=common.order_by_depth(parcels, depth))
+                   T_world_cam=T_world_cam, parcels=capture.order_by_depth(parcels, depth))
 
 
 def import_dir(src: str | Path, out: str | Path, *, images: str | Path | None = None,
@@ -118,14 +120,14 @@ def import_dir(src: str | Path, out: str | Path, *, images: str | Path | None = 
     files = sorted(p for p in src.rglob("*.xml") if p.is_file())
     if not files:
         raise AnnotationError("no Pascal VOC *.xml files found", file=src)
-    K, K_size, T = common.load_camera_files(intrinsics, T_world_cam)
+    K, K_size, T = camerafile.read_camera_files(intrinsics, T_world_cam)
     images_dir = Path(images) if images is not None else None
     root = src if images_dir is None else Path(images)
     options = {"source": str(src), "images": None if images is None else str(images), "label_map": label_map or {},
                "depth_dir": None if depth_dir is None else str(depth_dir),
                "intrinsics": None if intrinsics is None else str(intrinsics), "depth_scale": depth_scale,
                "T_world_cam": None if T_world_cam is None else str(T_world_cam)}
-    writer = common.ImportWriter(out, importer="voc", options=options, seed=seed, split=split, append=append)
+    writer = ImportWriter(out, importer="voc", options=options, seed=seed, split=split, append=append)
     for path in progress(files, desc="import voc", unit="file"):
         cap = read_capture(path, root, images_dir, scene_id=writer.new_scene_id(path.stem),
                            label_map=label_map or {}, depth_dir=Path(depth_dir) if depth_dir else None, K=K,
