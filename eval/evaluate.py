@@ -1,11 +1,15 @@
 """The orchestration behind ``parceldata evaluate``: every metric that applies to a set of predictions.
 
-Two entry points:
+:func:`evaluate` is the one entry point (the CLI calls it): it checks which inputs go together, runs
+one of these per predictions file and combines the runs (:func:`combine_runs`):
 - :func:`evaluate_coco_file`: any COCO ground-truth file against a COCO results file (bbox or segm),
   plus precision / recall / F1 / ROC AUC and, where the ground truth carries ParcelData's extension
   fields, the keypoint, grasp and occlusion metrics;
 - :func:`evaluate_dataset`: a ParcelData dataset (its ground truth built by the COCO exporter, so
   image ids are the export's) against results and/or region PNGs, and optionally a pick log.
+
+A pick log or a latency record needs no ground truth and may be scored alone. The files are read by
+:mod:`parceldata.formats` (predictions, pick logs, latency records).
 
 Predictions are matched to ground truth for the per-parcel metrics (keypoint NME, grasp position and
 pose, occlusion degree) greedily by score, at box IoU >= 0.5, per image and category (COCO's rule,
@@ -17,18 +21,20 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from parceldata.eval import coco as coco_metrics_mod
-from parceldata.eval import detection, grasp, keypoints, predictions, regions, stability, top1
+from parceldata.eval import detection, grasp, keypoints, regions, stability, top1
 from pycocotools import mask as mask_utils
 
 from parceldata import camera, io
-from parceldata.errors import FormatError
+from parceldata.errors import ConfigError, FormatError
+from parceldata.formats import latency as latency_record
+from parceldata.formats import picklog, predictions
 
 DETECTION_KEYS = coco_metrics_mod.COCO_KEYS
 
@@ -188,7 +194,7 @@ def instance_block(
         p, a = preds[ri], anns[gi]
         if "keypoints" in p and a.get("num_keypoints") and a.get("sorting_face"):
             face = a["sorting_face"].get("complete") or a["sorting_face"].get("visible")
-            diag = keypoints.face_diagonal_px(mask_utils.toBbox(predictions._rle_bytes(face)))
+            diag = keypoints.face_diagonal_px(mask_utils.toBbox(predictions.rle_bytes(face)))
             if diag > 0:
                 kp_p.append(np.reshape(p["keypoints"], (-1, 3))[:, :2])
                 g = np.reshape(np.asarray(a["keypoints"], np.float64), (-1, 3))
@@ -324,67 +330,14 @@ def region_grasp_errors(
 
 
 def read_pick_log(path: str | Path) -> tuple[list[float | None], list[stability.RoundOutcome]]:
-    """Read a pick log (format: datasets/README.md): per-pick stability shares and round outcomes."""
-    path = Path(path)
-    data = io.read_json(path)
-    if not isinstance(data, dict) or not isinstance(data.get("rounds"), list):
-        raise FormatError("a pick log is an object with a 'rounds' list", file=path, field="rounds")
+    """Read a pick log (:func:`parceldata.formats.picklog.read_pick_log`) and reduce it to per-pick
+    stability shares and round outcomes."""
     shares: list[float | None] = []
     rounds = []
-    for i, rnd in enumerate(data["rounds"]):
-        where = f"rounds[{i}]"
-        if (
-            not isinstance(rnd, dict)
-            or not isinstance(rnd.get("n_parcels"), int)
-            or not isinstance(rnd.get("picks"), list)
-        ):
-            raise FormatError("needs an integer 'n_parcels' and a 'picks' list", file=path, field=where)
-        n_ok = 0
-        for j, pk in enumerate(rnd["picks"]):
-            f = f"{where}.picks[{j}]"
-            if not isinstance(pk, dict) or not {"picked", "success", "boxes_before", "boxes_after"} <= set(
-                pk
-            ):
-                raise FormatError(
-                    "needs 'picked', 'success', 'boxes_before' and 'boxes_after'", file=path, field=f
-                )
-            if not isinstance(pk["success"], bool):
-                raise FormatError("must be true or false", file=path, field=f + ".success")
-            if not isinstance(pk["picked"], int) or isinstance(pk["picked"], bool):
-                raise FormatError(f"must be an integer instance id, got {pk['picked']!r:.40}", file=path,
-                                  field=f + ".picked")
-            boxes = {}
-            for side in ("boxes_before", "boxes_after"):
-                if not isinstance(pk[side], dict):
-                    raise FormatError("must map instance id -> [x, y, w, h]", file=path, field=f"{f}.{side}")
-                parsed = {}
-                for k, b in pk[side].items():
-                    if (
-                        not (
-                            isinstance(b, list)
-                            and len(b) == 4
-                            and all(isinstance(v, (int, float)) for v in b)
-                            and all(math.isfinite(v) for v in b)
-                        )
-                        or not str(k).isdigit()
-                    ):
-                        raise FormatError(
-                            f"entry {k!r} must be a finite [x, y, w, h] under an integer id",
-                            file=path,
-                            field=f"{f}.{side}",
-                        )
-                    parsed[int(k)] = b
-                boxes[side] = parsed
-            shares.append(
-                stability.pick_stability(boxes["boxes_before"], boxes["boxes_after"], int(pk["picked"]))
-            )
-            n_ok += pk["success"]
-        try:
-            rounds.append(
-                stability.RoundOutcome(n_parcels=rnd["n_parcels"], attempts=len(rnd["picks"]), sorted=n_ok)
-            )
-        except ValueError as e:
-            raise FormatError(str(e), file=path, field=where) from None
+    for rnd in picklog.read_pick_log(path):
+        for pk in rnd.picks:
+            shares.append(stability.pick_stability(pk.boxes_before, pk.boxes_after, pk.picked))
+        rounds.append(stability.RoundOutcome(n_parcels=rnd.n_parcels, attempts=len(rnd.picks), sorted=rnd.sorted))
     return shares, rounds
 
 
@@ -402,22 +355,10 @@ def picks_block(path: str | Path, res: EvalResult) -> None:
 
 def latency_block(path: str | Path, res: EvalResult) -> None:
     """Carry a latency record (``parceldata.eval.latency.LatencyReport.to_dict()``) into the metrics."""
-    data = io.read_json(path)
-    need = ("median_ms", "fps", "runs", "warmup", "batch_size", "threads", "device", "input_size")
-    if not isinstance(data, dict) or any(k not in data for k in need):
-        raise FormatError(
-            f"a latency record needs {', '.join(need)}",
-            file=path,
-            hint="write parceldata.eval.latency.measure_latency(...).to_dict()",
-        )
-    for k in ("median_ms", "fps"):
-        if not isinstance(data[k], (int, float)) or not math.isfinite(data[k]) or data[k] < 0:
-            raise FormatError("must be a finite number >= 0", file=path, field=k)
+    data = latency_record.read_latency_record(path)
     res.metrics["latency_ms"] = float(data["median_ms"])
     res.metrics["FPS"] = float(data["fps"])
-    res.metrics["latency_setup"] = {
-        k: data[k] for k in ("runs", "warmup", "batch_size", "threads", "device", "input_size")
-    }
+    res.metrics["latency_setup"] = {k: data[k] for k in latency_record.SETUP_KEYS}
 
 
 # --------------------------------------------------------------------------- entry points ------
@@ -545,6 +486,77 @@ def evaluate_dataset(
     if latency_path is not None:
         latency_block(latency_path, res)
     return res
+
+
+def evaluate(
+    *,
+    data: str | Path | None = None,
+    coco_gt: str | Path | None = None,
+    pred: str | Path | Sequence[str | Path] | None = None,
+    regions_dir: str | Path | None = None,
+    picks_path: str | Path | None = None,
+    latency_path: str | Path | None = None,
+    split: str | None = None,
+    iou_type: str = "bbox",
+    score_threshold: float = 0.5,
+    ransac_seed: int | None = None,
+    progress: Callable[[Any], Any] = lambda it: it,
+) -> EvalResult:
+    """Every metric that applies to the given inputs.
+
+    The ground truth is a ParcelData dataset (``data``) or any COCO file (``coco_gt``), or neither for
+    a pick log or latency record alone. ``pred`` is one results file or several: several are runs,
+    reported as means with ``<key>_std`` beside them. ``regions_dir``, ``split`` and ``ransac_seed``
+    (RANSAC grasp poses from the predicted regions, seed 001 Table 5) need ``data``. Inputs that do not
+    go together raise :class:`~parceldata.errors.ConfigError` naming the CLI option.
+    """
+    preds = [pred] if isinstance(pred, (str, Path)) else (list(pred) if pred is not None else None)
+    if data is not None and coco_gt is not None:
+        raise ConfigError("give one ground truth: --data DIR or --coco-gt GT.json", field="--coco-gt")
+    if coco_gt is not None:
+        if not preds:
+            raise ConfigError("--coco-gt needs --pred", field="--pred")
+        for flag, value in (("regions", regions_dir), ("split", split)):
+            if value is not None:
+                raise ConfigError(f"--{flag} needs --data (a ParcelData dataset)", field=f"--{flag}")
+        runs = [evaluate_coco_file(coco_gt, p, iou_type=iou_type, score_threshold=score_threshold) for p in preds]
+        for r in runs:
+            if picks_path is not None:
+                picks_block(picks_path, r)
+            if latency_path is not None:
+                latency_block(latency_path, r)
+    elif data is not None:
+        if ransac_seed is not None and regions_dir is None:
+            raise ConfigError("--ransac-grasp needs --regions (the predicted pickable regions)", field="--regions")
+        if not preds and regions_dir is None and picks_path is None:
+            raise ConfigError("give at least one of --pred, --regions or --picks", field="--pred")
+        runs = [
+            evaluate_dataset(
+                data,
+                p,
+                regions_dir=regions_dir,
+                picks_path=picks_path,
+                latency_path=latency_path,
+                split=split,
+                iou_type=iou_type,
+                score_threshold=score_threshold,
+                ransac_seed=ransac_seed,
+                progress=progress,
+            )
+            for p in (preds or [None])
+        ]
+    else:  # a pick log or a latency record on its own needs no ground truth
+        if preds or regions_dir is not None:
+            raise ConfigError("predictions need ground truth: give --data DIR or --coco-gt GT.json", field="--data")
+        if picks_path is None and latency_path is None:
+            raise ConfigError("give --data DIR or --coco-gt GT.json (or a --picks log)", field="--data")
+        res0 = EvalResult()
+        if picks_path is not None:
+            picks_block(picks_path, res0)
+        if latency_path is not None:
+            latency_block(latency_path, res0)
+        runs = [res0]
+    return combine_runs(runs)
 
 
 def combine_runs(results: list[EvalResult]) -> EvalResult:

@@ -25,7 +25,7 @@ def test_voc_boxes_with_depth(tmp_path):
 
 
 def test_overlapping_boxes_go_to_the_nearer_parcel(tmp_path):
-    from parceldata.importers.common import Annotated, order_by_depth
+    from parceldata.importers.capture import Annotated, order_by_depth
 
     depth = np.full((20, 30), 1000, np.uint16)
     near = np.zeros((20, 30), bool)

@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from parceldata.eval.predictions import rle_run_lengths
+from parceldata.formats.predictions import rle_run_lengths
 
 from parceldata import io, masks, transforms, validate
 from parceldata.errors import FormatError

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from parceldata.cli._common import add_command, progress, write_run_record
-from parceldata.errors import ConfigError
 
 EXAMPLE = """\
 parceldata evaluate --data data/tiny --pred runs/msst/pred.json --regions runs/msst/regions --out metrics.json
@@ -107,61 +106,21 @@ def table(metrics: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from parceldata import io
-    from parceldata.eval import evaluate as ev
+    from parceldata.eval.evaluate import evaluate
 
-    if args.coco_gt is not None:
-        if args.pred is None:
-            raise ConfigError("--coco-gt needs --pred", field="--pred")
-        for flag in ("regions", "split"):
-            if getattr(args, flag) is not None:
-                raise ConfigError(f"--{flag} needs --data (a ParcelData dataset)", field=f"--{flag}")
-        runs = [
-            ev.evaluate_coco_file(
-                args.coco_gt, p, iou_type=args.iou_type, score_threshold=args.score_threshold
-            )
-            for p in args.pred
-        ]
-        for r in runs:
-            if args.picks is not None:
-                ev.picks_block(args.picks, r)
-            if args.latency is not None:
-                ev.latency_block(args.latency, r)
-    elif args.data is not None:
-        if args.ransac_grasp and args.regions is None:
-            raise ConfigError(
-                "--ransac-grasp needs --regions (the predicted pickable regions)", field="--regions"
-            )
-        if args.pred is None and args.regions is None and args.picks is None:
-            raise ConfigError("give at least one of --pred, --regions or --picks", field="--pred")
-        runs = [
-            ev.evaluate_dataset(
-                args.data,
-                p,
-                regions_dir=args.regions,
-                picks_path=args.picks,
-                latency_path=args.latency,
-                split=args.split,
-                iou_type=args.iou_type,
-                score_threshold=args.score_threshold,
-                ransac_seed=args.seed if args.ransac_grasp else None,
-                progress=lambda it: progress(it, desc="regions", unit="img"),
-            )
-            for p in (args.pred or [None])
-        ]
-    else:  # a pick log or a latency record on its own needs no ground truth
-        if args.pred is not None or args.regions is not None:
-            raise ConfigError(
-                "predictions need ground truth: give --data DIR or --coco-gt GT.json", field="--data"
-            )
-        if args.picks is None and args.latency is None:
-            raise ConfigError("give --data DIR or --coco-gt GT.json (or a --picks log)", field="--data")
-        res0 = ev.EvalResult()
-        if args.picks is not None:
-            ev.picks_block(args.picks, res0)
-        if args.latency is not None:
-            ev.latency_block(args.latency, res0)
-        runs = [res0]
-    res = ev.combine_runs(runs)
+    res = evaluate(
+        data=args.data,
+        coco_gt=args.coco_gt,
+        pred=args.pred,
+        regions_dir=args.regions,
+        picks_path=args.picks,
+        latency_path=args.latency,
+        split=args.split,
+        iou_type=args.iou_type,
+        score_threshold=args.score_threshold,
+        ransac_seed=args.seed if args.ransac_grasp else None,
+        progress=lambda it: progress(it, desc="regions", unit="img"),
+    )
     print(table(res.metrics))
     for k, why in res.skipped.items():
         print(f"skipped {k}: {why}")

@@ -31,51 +31,27 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
-def _predictions(path: Path, images: dict[int, tuple[int, int]]) -> dict[int, list[dict[str, Any]]]:
-    """Read and check the results list; returns image_id -> entries with a decoded ``_mask`` or ``_box``."""
-    from parceldata.errors import FormatError
-    from parceldata.importers import coco as coco_import
-    from parceldata.importers.common import _read_json, check_type, need
-    from parceldata.schema import CATEGORIES
+def _predictions(path: Path, images: dict[int, tuple[int, int]], categories: dict[int, str]
+                 ) -> dict[int, list[dict[str, Any]]]:
+    """Read the results list with the one predictions reader (:mod:`parceldata.formats.predictions`);
+    returns image_id -> entries with their category name and a decoded ``mask`` (when they have one)."""
+    from parceldata import masks
+    from parceldata.formats.predictions import read_predictions
+    from parceldata.schema import Rle
 
-    data = _read_json(path)
-    if not isinstance(data, list):
-        raise FormatError(f"a results file is a JSON list, got {type(data).__name__}", file=path)
     out: dict[int, list[dict[str, Any]]] = {}
-    for i, e in enumerate(data):
-        f = f"[{i}]"
-        iid = need(e, "image_id", int, file=path, field=f"{f}.image_id")
-        if iid not in images:
-            raise FormatError(f"image_id {iid} is not an image of --data", file=path, field=f"{f}.image_id",
-                              hint="image ids are 1-based positions of the scenes, as the COCO export numbers them")
-        cid = need(e, "category_id", int, file=path, field=f"{f}.category_id")
-        if not 1 <= cid <= len(CATEGORIES):
-            raise FormatError(f"category_id {cid} is not 1..{len(CATEGORIES)}", file=path, field=f"{f}.category_id")
-        score = float(need(e, "score", (int, float), file=path, field=f"{f}.score"))
-        w, h = images[iid]
-        entry: dict[str, Any] = {"category": CATEGORIES[cid - 1], "score": score}
-        if e.get("segmentation") is not None:
-            entry["_mask"] = coco_import.rle_mask(e["segmentation"], h, w, file=path, field=f"{f}.segmentation")
-        elif e.get("bbox") is not None:
-            box = e["bbox"]
-            coco_import._bbox_mask(box, h, w, file=path, field=f"{f}.bbox")  # checks it
-            entry["_box"] = [float(x) for x in box]
-        else:
-            raise FormatError("needs a segmentation or a bbox", file=path, field=f)
-        kps = e.get("keypoints")
-        if kps is not None:
-            check_type(kps, list, file=path, field=f"{f}.keypoints")
-            if len(kps) != 12 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in kps):
-                raise FormatError("keypoints must be 12 numbers [u1, v1, s1, ..., u4, v4, s4]", file=path,
-                                  field=f"{f}.keypoints")
-            entry["keypoints"] = [float(x) for x in kps]
-        out.setdefault(iid, []).append(entry)
+    for r in read_predictions(path, images=images, category_ids=set(categories)):
+        entry = {**r, "category": categories[r["category_id"]]}
+        if "segmentation" in r:
+            seg = r["segmentation"]
+            entry["mask"] = masks.decode(Rle(size=tuple(seg["size"]), counts=seg["counts"]))
+        out.setdefault(r["image_id"], []).append(entry)
     return out
 
 
 def run(args: argparse.Namespace) -> int:
     from parceldata import io
-    from parceldata.exporters import _common
+    from parceldata.exporters import common
     from parceldata.exporters import labelme as lm
     from parceldata.exporters.coco import image_id_map
     from parceldata.io import atomic_write_json
@@ -88,9 +64,9 @@ def run(args: argparse.Namespace) -> int:
     scenes = {sid: ds.scene(sid) for sid in wanted}
     for sid, s in scenes.items():
         images[ids[sid]] = (s.camera.width, s.camera.height)
-    preds = _predictions(args.pred, {ids[sid]: images[ids[sid]] for sid in scenes}
-                         if args.split else images)
-    out = _common.prepare_out(args.out, "labelme")
+    preds = _predictions(args.pred, {ids[sid]: images[ids[sid]] for sid in scenes} if args.split else images,
+                         {c.id: c.name for c in ds.manifest.categories})
+    out = common.prepare_out(args.out, "labelme")
     kept = dropped = 0
     for sid, scene in progress(scenes.items(), total=len(scenes), desc="prelabel", unit="scene"):
         entries = sorted(preds.get(ids[sid], []), key=lambda e: -e["score"])
@@ -103,24 +79,24 @@ def run(args: argparse.Namespace) -> int:
             rank += 1
             kept += 1
             desc = f"score {e['score']:.3f}"
-            if "_mask" in e:
-                for poly in _common.contours(e["_mask"])[:1]:
-                    shapes.append(lm._shape(e["category"], poly, rank, desc))
+            if "mask" in e:
+                for poly in common.contours(e["mask"])[:1]:
+                    shapes.append(lm.shape(e["category"], poly, rank, desc))
             else:
-                x, y, w, h = e["_box"]
-                shp = lm._shape(e["category"], [[x, y], [x + w - 1, y + h - 1]], rank, desc)
+                x, y, w, h = e["bbox"]
+                shp = lm.shape(e["category"], [[x, y], [x + w - 1, y + h - 1]], rank, desc)
                 shp["shape_type"] = "rectangle"
                 shapes.append(shp)
             for k, name in enumerate(KEYPOINT_NAMES):
                 if "keypoints" in e and e["keypoints"][3 * k + 2] > 0:
-                    shp = lm._shape(name, [[e["keypoints"][3 * k], e["keypoints"][3 * k + 1]]], rank, desc)
+                    shp = lm.shape(name, [[e["keypoints"][3 * k], e["keypoints"][3 * k + 1]]], rank, desc)
                     shp["shape_type"] = "point"
                     shapes.append(shp)
-        _common.link_or_copy(_common.scene_file(args.data, scene, scene.files.rgb), out / f"{sid}.png")
+        common.link_or_copy(common.scene_file(args.data, scene, scene.files.rgb), out / f"{sid}.png")
         depth_rel = None
         if scene.files.depth is not None:
             depth_rel = f"depth/{sid}.png"
-            _common.link_or_copy(_common.scene_file(args.data, scene, scene.files.depth), out / depth_rel)
+            common.link_or_copy(common.scene_file(args.data, scene, scene.files.depth), out / depth_rel)
         cam = scene.camera
         extra = {"scene_id": sid, "K": [list(r) for r in cam.K], "camera_model": cam.model,
                  "T_world_cam": None if cam.T_world_cam is None else [list(r) for r in cam.T_world_cam],

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from parceldata import io
-from parceldata.exporters import _common
+from parceldata.exporters import common
 from parceldata.schema import REGION_BACKGROUND, REGION_PICKABLE, Scene
 
 BLACK_NON_GRASPABLE, GRAY_GRASPABLE, WHITE_BACKGROUND = 0, 128, 255
@@ -33,18 +33,18 @@ def grayscale_labels(scene: Scene, instances: np.ndarray, regions: np.ndarray) -
 
 
 def export(root: str | Path, out: str | Path, split: str | None = None, **_: Any) -> dict[str, Any]:
-    out = _common.prepare_out(out, "grayscale")
+    out = common.prepare_out(out, "grayscale")
     n = 0
     counts = np.zeros(3, np.int64)
-    for ds, name, scene in _common.scenes(root, split):
+    for ds, name, scene in common.scenes(root, split):
         a = ds.arrays(scene, need=("instances", "regions"))
         lab = grayscale_labels(scene, a.instances, a.regions)
         counts += [(lab == v).sum() for v in (BLACK_NON_GRASPABLE, GRAY_GRASPABLE, WHITE_BACKGROUND)]
         io.write_png(out / "labels" / name / f"{scene.scene_id}.png", lab)
-        _common.link_or_copy(_common.scene_file(root, scene, scene.files.rgb), out / "images" / name /
+        common.link_or_copy(common.scene_file(root, scene, scene.files.rgb), out / "images" / name /
                              f"{scene.scene_id}.png")
         if scene.files.depth is not None:
-            _common.link_or_copy(_common.scene_file(root, scene, scene.files.depth), out / "depth" / name /
+            common.link_or_copy(common.scene_file(root, scene, scene.files.depth), out / "depth" / name /
                                  f"{scene.scene_id}.png")
         n += 1
     legend = {"0": "non-graspable area (black)", "128": "graspable area (gray)", "255": "background (white)",

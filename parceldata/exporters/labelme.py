@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from parceldata import masks
-from parceldata.exporters import _common
+from parceldata.exporters import common
 from parceldata.io import atomic_write_json
 from parceldata.schema import Parcel
 
@@ -30,7 +30,7 @@ def shapes_of(parcels: tuple[Parcel, ...] | list[Parcel], *, faces: bool = True)
     items = []
     lost = 0
     for p in parcels:
-        polys = _common.contours(masks.decode(p.visible_mask))
+        polys = common.contours(masks.decode(p.visible_mask))
         if not polys:
             lost += 1
             continue
@@ -40,15 +40,16 @@ def shapes_of(parcels: tuple[Parcel, ...] | list[Parcel], *, faces: bool = True)
     shapes = []
     for _, p, polys in items:
         for q in polys:
-            shapes.append(_shape(p.category, q, p.instance_id))
+            shapes.append(shape(p.category, q, p.instance_id))
         if faces and p.sorting_face is not None and p.sorting_face.complete is not None:
-            fpolys = _common.contours(masks.decode(p.sorting_face.complete))
+            fpolys = common.contours(masks.decode(p.sorting_face.complete))
             if fpolys:
-                shapes.append(_shape("face", fpolys[0], p.instance_id))
+                shapes.append(shape("face", fpolys[0], p.instance_id))
     return shapes, lost
 
 
-def _shape(label: str, poly: Any, group_id: int, description: str = "") -> dict[str, Any]:
+def shape(label: str, poly: Any, group_id: int, description: str = "") -> dict[str, Any]:
+    """One Labelme shape (a polygon unless the caller sets ``shape_type``) of pixel-centre points."""
     return {"label": label, "points": [[float(u), float(v)] for u, v in poly], "group_id": int(group_id),
             "description": description, "shape_type": "polygon", "flags": {}, "mask": None}
 
@@ -63,15 +64,15 @@ def document(image_name: str, width: int, height: int, shapes: list[dict[str, An
 
 
 def export(root: str | Path, out: str | Path, split: str | None = None, **_: Any) -> dict[str, Any]:
-    out = _common.prepare_out(out, "labelme")
+    out = common.prepare_out(out, "labelme")
     n_scenes = n_shapes = lost = 0
-    for _ds, _split, scene in _common.scenes(root, split):
+    for _ds, _split, scene in common.scenes(root, split):
         sid = scene.scene_id
-        _common.link_or_copy(_common.scene_file(root, scene, scene.files.rgb), out / f"{sid}.png")
+        common.link_or_copy(common.scene_file(root, scene, scene.files.rgb), out / f"{sid}.png")
         depth_rel = None
         if scene.files.depth is not None:
             depth_rel = f"depth/{sid}.png"
-            _common.link_or_copy(_common.scene_file(root, scene, scene.files.depth), out / depth_rel)
+            common.link_or_copy(common.scene_file(root, scene, scene.files.depth), out / depth_rel)
         shapes, n_lost = shapes_of(scene.parcels)
         cam = scene.camera
         extra = {"scene_id": sid, "K": [list(r) for r in cam.K], "camera_model": cam.model,

@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 from parceldata import masks
-from parceldata.exporters import _common
+from parceldata.exporters import common
 from parceldata.io import atomic_write_bytes
 from parceldata.schema import CATEGORIES, KEYPOINT_NAMES, Parcel, Scene
 
@@ -51,7 +51,7 @@ def label_lines(scene: Scene, task: str) -> list[str]:
         if task == "detect":
             lines.append(" ".join([str(cls), *box]))
         elif task == "segment":
-            polys = _common.contours(masks.decode(p.visible_mask))
+            polys = common.contours(masks.decode(p.visible_mask))
             if not polys:
                 continue
             coords = [c for u, v in polys[0] for c in (_f((u + 0.5) / w), _f((v + 0.5) / h))]
@@ -78,18 +78,18 @@ def export(root: str | Path, out: str | Path, split: str | None = None, task: st
            **_: Any) -> dict[str, Any]:
     if task is not None and task not in TASKS:
         raise ValueError(f"task must be one of {TASKS}")
-    out = _common.prepare_out(out, "yolo")
+    out = common.prepare_out(out, "yolo")
     tasks = [task] if task else list(TASKS)
-    items = list(_common.scenes(root, split))
+    items = list(common.scenes(root, split))
     n_lines = {t: 0 for t in tasks}
     splits_seen: list[str] = []
     for _ds, name, scene in items:
         if name not in splits_seen:
             splits_seen.append(name)
-        rgb = _common.scene_file(root, scene, scene.files.rgb)
+        rgb = common.scene_file(root, scene, scene.files.rgb)
         for t in tasks:
             base = out / t if task is None else out
-            _common.link_or_copy(rgb, base / "images" / name / f"{scene.scene_id}.png")
+            common.link_or_copy(rgb, base / "images" / name / f"{scene.scene_id}.png")
             lines = label_lines(scene, t)
             n_lines[t] += len(lines)
             atomic_write_bytes(base / "labels" / name / f"{scene.scene_id}.txt",

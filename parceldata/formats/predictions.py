@@ -1,5 +1,6 @@
-"""Reading and checking prediction files: COCO results (with ParcelData's extension fields) and
-region PNGs. The format is specified in ``datasets/README.md`` ("Predictions").
+"""The predictions format: reading and checking COCO results (with ParcelData's extension fields) and
+region PNGs. The format is specified in ``datasets/README.md`` ("Predictions"). This is the one reader
+of it: ``evaluate``, ``prelabel`` and the viewer use it.
 
 A results file is a JSON list; each entry is one detected parcel::
 
@@ -129,7 +130,7 @@ def validate_predictions(
                 )
             r["bbox"] = box
         elif "segmentation" in r:
-            r["bbox"] = [float(v) for v in mask_utils.toBbox(_rle_bytes(r["segmentation"])).tolist()]
+            r["bbox"] = [float(v) for v in mask_utils.toBbox(rle_bytes(r["segmentation"])).tolist()]
         else:
             raise e.fail("bbox", "needs a 'bbox' or a 'segmentation'")
         if "keypoints" in entry:
@@ -148,7 +149,7 @@ def validate_predictions(
     return out
 
 
-def _rle_bytes(rle: dict[str, Any]) -> dict[str, Any]:
+def rle_bytes(rle: dict[str, Any]) -> dict[str, Any]:
     return {"size": rle["size"], "counts": rle["counts"].encode("ascii")}
 
 
