@@ -4,10 +4,10 @@ import json
 
 import numpy as np
 import pytest
-from parceldata.formats.predictions import rle_run_lengths
 
 from parceldata import io, masks, transforms, validate
 from parceldata.errors import FormatError
+from parceldata.formats.predictions import rle_run_lengths
 from parceldata.schema import Rle
 
 # ------------------------------------------------------------------ RLE counts are checked first --
