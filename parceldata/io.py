@@ -321,6 +321,13 @@ def _or_zeros(a: np.ndarray | None, shape: tuple[int, int], dtype: type) -> np.n
 
 # --------------------------------------------------------------------------------- datasets ----
 
+_MAKE_ONE = "check the path, or create a dataset with `parceldata generate` or `parceldata import`"
+
+
+class NotADatasetError(FormatError):
+    """The folder a command was given holds no ParcelData dataset: one message for every command."""
+
+
 def write_manifest(root: str | Path, manifest: Manifest) -> None:
     atomic_write_json(Path(root) / MANIFEST, manifest)
 
@@ -329,10 +336,10 @@ def read_manifest(root: str | Path) -> Manifest:
     root = Path(root)
     path = root / MANIFEST
     if not root.is_dir():
-        raise FormatError("dataset folder does not exist", file=root)
+        what = "not a folder" if root.exists() else "no such folder"
+        raise NotADatasetError(f"{what}: this is not a ParcelData dataset", file=root, hint=_MAKE_ONE)
     if not path.is_file():
-        raise FormatError("no dataset.json: this is not a ParcelData dataset", file=path,
-                          hint="create one with `parceldata generate` or `parceldata import`")
+        raise NotADatasetError("no dataset.json: this is not a ParcelData dataset", file=root, hint=_MAKE_ONE)
     return records.from_dict(Manifest, read_json(path), file=str(path), path="dataset")
 
 

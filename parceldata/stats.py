@@ -105,8 +105,12 @@ def plots(parcels: pd.DataFrame, scenes: pd.DataFrame, out: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     files = []
+
+    def counts_axis(axis: Any) -> None:
+        axis.set_major_locator(MaxNLocator(integer=True))  # counts of things: no 2.5-parcel ticks
 
     def save(fig: Any, name: str) -> None:
         fig.tight_layout()
@@ -116,22 +120,27 @@ def plots(parcels: pd.DataFrame, scenes: pd.DataFrame, out: Path) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(5, 3))
     counts = [int((parcels["category"] == c).sum()) for c in CATEGORIES]
-    ax.bar(list(CATEGORIES), counts, color="tab:blue")
+    ax.bar(list(CATEGORIES), counts, color="tab:blue", width=0.7)
+    counts_axis(ax.yaxis)
     ax.set_ylabel("parcels")
     ax.set_title("parcels per category")
     save(fig, "categories.png")
 
     fig, ax = plt.subplots(figsize=(5, 3))
     n = scenes["parcels"].to_numpy(dtype=int) if len(scenes) else np.zeros(0, int)
-    ax.hist(n, bins=np.arange(-0.5, (n.max() if n.size else 0) + 1.5, 1.0), color="tab:green")
+    ax.hist(n, bins=np.arange(-0.5, (n.max() if n.size else 0) + 1.5, 1.0), color="tab:green", rwidth=0.8)
+    counts_axis(ax.xaxis)
+    counts_axis(ax.yaxis)
     ax.set_xlabel("parcels in the scene")
     ax.set_ylabel("scenes")
     ax.set_title("parcels per scene")
     save(fig, "parcels_per_scene.png")
 
     fig, ax = plt.subplots(figsize=(5, 3))
-    ax.hist(parcels["occlusion_degree"].dropna().to_numpy(dtype=float), bins=OCC_BINS, color="tab:orange")
-    ax.set_xlabel("occlusion degree (visible / complete face)")
+    ax.hist(parcels["occlusion_degree"].dropna().to_numpy(dtype=float), bins=OCC_BINS, color="tab:orange",
+            rwidth=0.85)
+    counts_axis(ax.yaxis)
+    ax.set_xlabel("occlusion degree: visible / complete face (1 = fully visible)")
     ax.set_ylabel("parcels")
     ax.set_title("occlusion degree")
     save(fig, "occlusion_degree.png")
@@ -143,9 +152,12 @@ def plots(parcels: pd.DataFrame, scenes: pd.DataFrame, out: Path) -> list[Path]:
         ax.vlines(x, has["depth_min_mm"], has["depth_max_mm"], color="lightgray", label="min-max")
         ax.vlines(x, has["depth_p01_mm"], has["depth_p99_mm"], color="tab:purple", lw=3, label="p1-p99")
         ax.legend()
+        ids = has["scene_id"].astype(str).tolist()
+        step = max(1, int(np.ceil(len(ids) / 12)))  # at most ~12 readable labels
+        ax.set_xticks(x[::step], ids[::step], rotation=45, ha="right", fontsize=7)
     else:
         ax.text(0.5, 0.5, "no depth", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel("scene")
+    ax.set_xlabel("scene id")
     ax.set_ylabel("depth (mm)")
     ax.set_title("depth range per scene")
     save(fig, "depth_range.png")
@@ -155,11 +167,11 @@ def plots(parcels: pd.DataFrame, scenes: pd.DataFrame, out: Path) -> list[Path]:
 def write_stats(root: str | Path, out: str | Path | None = None, split: str | None = None) -> dict[str, Any]:
     """Compute and write ``stats.md``, ``stats.json`` and the PNG plots to ``out`` (default ROOT/stats)."""
     root = Path(root)
+    name = io.read_manifest(root).name  # first: a wrong path must not leave a stats/ folder behind
     out = Path(out) if out is not None else root / "stats"
     out.mkdir(parents=True, exist_ok=True)
     parcels, scenes = collect(root, split)
     summary = summarise(parcels, scenes)
-    name = io.read_manifest(root).name
     io.atomic_write_bytes(out / "stats.md", markdown(summary, name).encode())
     io.atomic_write_bytes(out / "stats.json", (json.dumps(summary, indent=1) + "\n").encode())
     files = plots(parcels, scenes, out)

@@ -7,6 +7,7 @@ without depth validates and the report says what was not checked.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -46,6 +47,7 @@ class Report:
     skipped: Counter = field(default_factory=Counter)  # absent field -> how many times not checked
     scenes_checked: int = 0
     parcels_checked: int = 0
+    not_a_dataset: ParcelDataError | None = None  # the folder holds no dataset at all
 
     @property
     def ok(self) -> bool:
@@ -61,6 +63,10 @@ def validate_dataset(root: str | Path, *, progress: Callable | None = None) -> R
     report = Report()
     try:
         manifest = io.read_manifest(root)
+    except io.NotADatasetError as e:
+        report.not_a_dataset = e  # the CLI prints the one message every command uses
+        report.add("dataset", "dataset.json", e.reason)
+        return report
     except ParcelDataError as e:
         report.add("dataset", e.field or "dataset.json", e.reason if e.field else str(e))
         return report
@@ -131,14 +137,30 @@ def _check_manifest(root: Path, m: Manifest, report: Report) -> list[tuple[str, 
     return [(s, sp) for s, sp in listed if s in on_disk]
 
 
+def _count_absent(obj: object, report: Report, prefix: str = "") -> None:
+    """Count every null field of a scene record, by dotted name (parcel fields without the
+    ``parcels[i].`` prefix), so that ``validate`` lists each one it could not check."""
+    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        name = f"{prefix}{f.name}"
+        if value is None:
+            report.skipped[name] += 1
+        elif dataclasses.is_dataclass(value):
+            _count_absent(value, report, f"{name}.")
+        elif f.name == "parcels":
+            for parcel in value:
+                _count_absent(parcel, report, "")
+
+
 def _check_scene(root: Path, scene: Scene, a: io.SceneArrays, report: Report) -> None:
     sid = scene.scene_id
+    _count_absent(scene, report)
     h, w = scene.camera.height, scene.camera.width
     sdir = io.scene_dir(root, sid)
     for name in ("depth", "depth_clean"):
         arr = getattr(a, name)
         if arr is None:
-            report.skipped[f"files.{name}"] += 1
+            pass  # counted by _count_absent
             continue
         try:
             io.check_depth_units(arr, path=sdir / getattr(scene.files, name), field=f"files.{name}")
@@ -204,7 +226,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
         report.add(sid, f"{f}.bbox", f"{list(p.bbox)} is not tight on the visible mask {list(bb)}")
     amodal = None
     if p.amodal_mask is None:
-        report.skipped["amodal_mask"] += 1
+        pass  # counted by _count_absent
     else:
         amodal = rle("amodal_mask", p.amodal_mask)
         if amodal is not None and (vis & ~amodal).any():
@@ -212,7 +234,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
                                                 "(visible must be a subset of amodal)")
     face_vis = None
     if p.sorting_face is None:
-        report.skipped["sorting_face"] += 1
+        pass  # counted by _count_absent
     else:
         face_vis = rle("sorting_face.visible", p.sorting_face.visible)
         if face_vis is not None and (face_vis & ~vis).any():
@@ -220,7 +242,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
                                                          "the parcel's visible mask")
         complete = None
         if p.sorting_face.complete is None:
-            report.skipped["sorting_face.complete"] += 1
+            pass  # counted by _count_absent
         else:
             complete = rle("sorting_face.complete", p.sorting_face.complete)
             if complete is not None and amodal is not None and (complete & ~amodal).any():
@@ -230,20 +252,20 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
                 report.add(sid, f"{f}.sorting_face.visible", f"{int((face_vis & ~complete).sum())} pixels lie "
                                                              "outside the complete face")
         if p.occlusion_degree is None:
-            report.skipped["occlusion_degree"] += 1
+            pass  # counted by _count_absent
         elif complete is not None and face_vis is not None:
             expect = labels.occlusion_degree(face_vis, complete)
             if abs(expect - p.occlusion_degree) > RATIO_TOL:
                 report.add(sid, f"{f}.occlusion_degree", f"is {p.occlusion_degree:.6f} but visible/complete face "
                                                          f"pixels give {expect:.6f}")
     if p.keypoints is None:
-        report.skipped["keypoints"] += 1
+        pass  # counted by _count_absent
     else:
         for k, kp in enumerate(p.keypoints):
             if kp.visibility and not (-0.5 <= kp.u <= w - 0.5 and -0.5 <= kp.v <= h - 0.5):
                 report.add(sid, f"{f}.keypoints[{k}]", f"({kp.u:.1f}, {kp.v:.1f}) lies outside the {w}x{h} image")
     if p.grasp is None:
-        report.skipped["grasp"] += 1
+        pass  # counted by _count_absent
     else:
         u, v = p.grasp.point_px
         r, c = int(round(v)), int(round(u))
@@ -254,7 +276,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
             report.add(sid, f"{f}.grasp.point_px", "the parcel is pickable but its grasp pixel is not on the "
                                                    "visible sorting face")
         if p.grasp.point_cam is None:
-            report.skipped["grasp.point_cam"] += 1
+            pass  # counted by _count_absent
         elif inside and a.depth_clean is not None:
             z = float(a.depth_clean[r, c]) * scene.camera.depth_scale
             if z > 0:
@@ -265,7 +287,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
                     report.add(sid, f"{f}.grasp.point_cam", f"is {err * 1000:.1f} mm from the clean depth "
                                                             "back-projected at point_px")
         if p.grasp.normal_cam is None:
-            report.skipped["grasp.normal_cam"] += 1
+            pass  # counted by _count_absent
     if p.support is not None:
         ids = {q.instance_id for q in scene.parcels} | {0}
         bad = [s for s in p.support if s not in ids or s == p.instance_id]

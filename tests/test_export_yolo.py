@@ -53,7 +53,11 @@ def test_yolo_single_task_and_refuses_foreign_folder(toy_dataset, tmp_path):
     out = tmp_path / "y"
     assert main(["export", str(toy_dataset), "--format", "yolo", "--task", "detect", "--out", str(out)]) == 0
     assert (out / "data.yaml").is_file() and not (out / "pose").exists()
-    assert main(["export", str(toy_dataset), "--format", "yolo", "--task", "detect", "--out", str(out)]) == 0
+    # an earlier export is replaced only on request (issue 14)
+    assert main(["export", str(toy_dataset), "--format", "yolo", "--task", "detect", "--out", str(out)]) == 1
+    assert (out / "data.yaml").is_file()
+    assert main(["export", str(toy_dataset), "--format", "yolo", "--task", "detect", "--out", str(out),
+                 "--force"]) == 0
     other = tmp_path / "other"
     other.mkdir()
     (other / "keep.txt").write_text("mine")

@@ -91,4 +91,4 @@ def test_split_export_keeps_image_ids(toy_dataset, tmp_path):
 def test_export_of_a_missing_dataset_is_a_clear_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "parceldata", "export", str(tmp_path / "nope"), "--format", "coco",
                         "--out", str(tmp_path / "x.json")], capture_output=True, text=True)
-    assert r.returncode == 1 and "does not exist" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 1 and "no such folder" in r.stderr and "Traceback" not in r.stderr

@@ -14,7 +14,7 @@ def add_command(sub: argparse._SubParsersAction, name: str, help: str, example: 
     """A subparser whose help ends with a worked example."""
     return sub.add_parser(name, help=help, description=description or help,
                           epilog="example:\n" + "\n".join(f"  {line}" for line in example.strip().splitlines()),
-                          formatter_class=argparse.RawDescriptionHelpFormatter)
+                          formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
 
 
 def not_available(name: str, issue: str) -> int:

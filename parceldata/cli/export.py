@@ -25,6 +25,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--split", default=None, help="export only this split (default: all scenes)")
     p.add_argument("--task", default=None, choices=["detect", "segment", "pose"],
                    help="yolo only: the ultralytics layout (default: all three)")
+    p.add_argument("--force", action="store_true", help="replace an earlier export at --out")
     return p
 
 
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
         mod = importlib.import_module(f"parceldata.exporters.{FORMATS[args.format]}")
     except ModuleNotFoundError as e:
         raise ParcelDataError(f"the {args.format} exporter is not available in this build ({e.name})") from None
-    options = {"split": args.split}
+    options = {"split": args.split, "force": args.force}
     if args.format == "yolo":
         options["task"] = args.task
     summary = mod.export(args.dir, args.out, **options)

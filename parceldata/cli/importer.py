@@ -38,19 +38,26 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = add_command(sub, "import", "import Labelme, Pascal VOC, COCO or per-instance masks and derive labels",
                     EXAMPLE)
     fmt = p.add_subparsers(dest="format", metavar="FORMAT", required=True)
-    lm = fmt.add_parser("labelme", help="Labelme JSON files (polygons, rectangles)")
+    lm = add_command(fmt, "labelme", "Labelme JSON files (polygons, rectangles)",
+                     "parceldata import labelme labelme_dir --intrinsics K.json --out data/real_lm")
     lm.add_argument("src", type=Path, help="folder of Labelme *.json files (searched recursively)")
     _common(lm)
-    voc = fmt.add_parser("voc", help="Pascal VOC XML boxes (LabelImg)")
+    voc = add_command(fmt, "voc", "Pascal VOC XML boxes (LabelImg)",
+                      "parceldata import voc voc_dir --out data/real_voc")
     voc.add_argument("src", type=Path, help="folder of VOC *.xml files (searched recursively)")
     voc.add_argument("--images", type=Path, default=None,
                      help="folder the <filename>s are in (default: beside the XML)")
     _common(voc)
-    co = fmt.add_parser("coco", help="COCO instances JSON")
+    co = add_command(fmt, "coco", "COCO instances JSON",
+                     "parceldata import coco instances.json --images images_dir --out data/real_coco")
     co.add_argument("src", type=Path, help="COCO instances JSON file")
     co.add_argument("--images", type=Path, required=True, help="folder that images[].file_name is relative to")
     _common(co)
-    mk = fmt.add_parser("masks", help="one non-zero PNG per parcel instance (CVAT, SAM, ...)")
+    mk = add_command(fmt, "masks", "one non-zero PNG per parcel instance (CVAT, SAM, ...)",
+                     "parceldata import masks --rgb cap/rgb.png --depth cap/depth.png --masks 'cap/masks/*.png' \\\n"
+                     "    --intrinsics cap/K.json --category box --out data/real\n"
+                     "parceldata import masks --rgb 'caps/rgb/*.png' --depth 'caps/depth/{stem}.png' \\\n"
+                     "    --masks 'caps/masks/{stem}_*.png' --intrinsics caps/K.json --out data/real")
     mk.add_argument("--rgb", required=True, help="RGB image, or a folder/glob of them (then use {stem} below)")
     mk.add_argument("--masks", required=True, help="glob of the instance mask PNGs, e.g. 'masks/{stem}_*.png'")
     mk.add_argument("--depth", default=None, help="depth PNG (uint16), e.g. 'depth/{stem}.png'")

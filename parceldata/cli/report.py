@@ -11,7 +11,11 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = add_command(sub, "report",
                     "the reproduction report (a later issue); not available yet",
                     "parceldata report --profile quick --out report/")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    # The options of the design (DESIGN.md, command line), so that the example parses today.
+    p.add_argument("--profile", choices=["smoke", "quick", "paper"], default="smoke")
+    p.add_argument("--out", default=None)
+    p.add_argument("--tables", default=None)
+    p.add_argument("--seeds", type=int, default=1)
     return p
 
 

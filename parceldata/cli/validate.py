@@ -22,6 +22,8 @@ def run(args: argparse.Namespace) -> int:
     from parceldata.validate import validate_dataset
 
     report = validate_dataset(args.dir, progress=progress)
+    if report.not_a_dataset is not None:
+        raise report.not_a_dataset
     for prob in report.problems[: args.max_problems]:
         print(f"{args.dir}: {prob}", file=sys.stderr)
     if len(report.problems) > args.max_problems:

@@ -18,9 +18,20 @@ from parceldata.schema import Scene
 MARKER = ".parceldata-export"
 
 
-def prepare_out(out: str | Path, fmt: str) -> Path:
-    """A new or empty output folder, or one an earlier export of the same format wrote (then cleared)."""
+def refuse_inside_dataset(out: str | Path) -> None:
+    """An export never writes into a ParcelData dataset folder (its own or another's)."""
+    out = Path(out).resolve()
+    for d in (out, *out.parents):
+        if (d / io.MANIFEST).is_file():
+            raise ParcelDataError(f"--out lies inside the ParcelData dataset {d}", file=out, field="--out",
+                                  hint=f"write exports outside a dataset, e.g. --out {d.parent / (d.name + '_export')}")
+
+
+def prepare_out(out: str | Path, fmt: str, *, force: bool = False) -> Path:
+    """A new or empty output folder, or one an earlier export of the same format wrote (cleared only
+    with ``force``, so an earlier export is never replaced without notice)."""
     out = Path(out)
+    refuse_inside_dataset(out)
     if out.exists() and not out.is_dir():
         raise ParcelDataError("output exists and is not a folder", file=out)
     if out.is_dir() and any(out.iterdir()):
@@ -28,6 +39,9 @@ def prepare_out(out: str | Path, fmt: str) -> Path:
         if not marker.is_file() or marker.read_text().strip() != fmt:
             raise ParcelDataError("output folder is not empty and is not an earlier export of this format",
                                   file=out, hint="choose a new or empty --out folder")
+        if not force:
+            raise ParcelDataError(f"output folder holds an earlier {fmt} export", file=out,
+                                  hint="pass --force to replace it, or choose another --out")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     io.atomic_write_bytes(out / MARKER, (fmt + "\n").encode())

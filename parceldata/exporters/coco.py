@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 
 from parceldata import geometry, io, masks
+from parceldata.errors import ParcelDataError
+from parceldata.exporters._common import refuse_inside_dataset
 from parceldata.progress import progress
 from parceldata.schema import CATEGORIES, KEYPOINT_NAMES, KEYPOINT_SKELETON, Parcel, Scene
 
@@ -105,11 +107,16 @@ def build_coco(dataset: io.Dataset, split: str | None = None) -> dict[str, Any]:
     }
 
 
-def export(root: str | Path, out: str | Path, split: str | None = None) -> dict[str, Any]:
-    """Write ``build_coco`` to ``out`` (a .json file) atomically; return a summary."""
+def export(root: str | Path, out: str | Path, split: str | None = None, *, force: bool = False) -> dict[str, Any]:
+    """Write ``build_coco`` to ``out`` (a .json file) atomically; return a summary. An existing file is
+    replaced only with ``force``."""
     out = Path(out)
     if out.suffix.lower() != ".json":
         out = out / "annotations.json" if not out.suffix else out
+    refuse_inside_dataset(out)
+    if out.exists() and not force:
+        raise ParcelDataError("output file exists", file=out,
+                              hint="pass --force to replace it, or choose another --out")
     coco = build_coco(io.Dataset(root), split)
     io.atomic_write_json(out, coco)
     return {"file": str(out), "images": len(coco["images"]), "annotations": len(coco["annotations"]),

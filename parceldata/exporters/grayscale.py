@@ -32,8 +32,9 @@ def grayscale_labels(scene: Scene, instances: np.ndarray, regions: np.ndarray) -
     return out
 
 
-def export(root: str | Path, out: str | Path, split: str | None = None, **_: Any) -> dict[str, Any]:
-    out = _common.prepare_out(out, "grayscale")
+def export(root: str | Path, out: str | Path, split: str | None = None, *, force: bool = False,
+           **_: Any) -> dict[str, Any]:
+    out = _common.prepare_out(out, "grayscale", force=force)
     n = 0
     counts = np.zeros(3, np.int64)
     for ds, name, scene in _common.scenes(root, split):

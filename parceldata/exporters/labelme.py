@@ -20,7 +20,7 @@ import numpy as np
 from parceldata import masks
 from parceldata.exporters import _common
 from parceldata.io import atomic_write_json
-from parceldata.schema import Parcel
+from parceldata.schema import SPLITS, Parcel
 
 LABELME_VERSION = "5.4.1"
 
@@ -54,16 +54,20 @@ def _shape(label: str, poly: Any, group_id: int, description: str = "") -> dict[
 
 
 def document(image_name: str, width: int, height: int, shapes: list[dict[str, Any]],
-             extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    doc = {"version": LABELME_VERSION, "flags": {}, "shapes": shapes, "imagePath": image_name, "imageData": None,
+             extra: dict[str, Any] | None = None, split: str | None = None) -> dict[str, Any]:
+    """A Labelme document. The split travels in Labelme's image ``flags`` (one checkbox per split, the
+    scene's own ticked), so that ``import labelme`` puts the scene back in its split."""
+    flags = {name: name == split for name in SPLITS} if split is not None else {}
+    doc = {"version": LABELME_VERSION, "flags": flags, "shapes": shapes, "imagePath": image_name, "imageData": None,
            "imageHeight": int(height), "imageWidth": int(width)}
     if extra is not None:
         doc["parceldata"] = extra
     return doc
 
 
-def export(root: str | Path, out: str | Path, split: str | None = None, **_: Any) -> dict[str, Any]:
-    out = _common.prepare_out(out, "labelme")
+def export(root: str | Path, out: str | Path, split: str | None = None, *, force: bool = False,
+           **_: Any) -> dict[str, Any]:
+    out = _common.prepare_out(out, "labelme", force=force)
     n_scenes = n_shapes = lost = 0
     for _ds, _split, scene in _common.scenes(root, split):
         sid = scene.scene_id
@@ -77,7 +81,8 @@ def export(root: str | Path, out: str | Path, split: str | None = None, **_: Any
         extra = {"scene_id": sid, "K": [list(r) for r in cam.K], "camera_model": cam.model,
                  "T_world_cam": None if cam.T_world_cam is None else [list(r) for r in cam.T_world_cam],
                  "depth_file": depth_rel}
-        atomic_write_json(out / f"{sid}.json", document(f"{sid}.png", cam.width, cam.height, shapes, extra))
+        atomic_write_json(out / f"{sid}.json", document(f"{sid}.png", cam.width, cam.height, shapes, extra,
+                                                         split=scene.split))
         n_scenes += 1
         n_shapes += len(shapes)
         lost += n_lost

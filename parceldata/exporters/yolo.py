@@ -74,11 +74,11 @@ def _keypoints(p: Parcel, w: int, h: int) -> list[str]:
     return out
 
 
-def export(root: str | Path, out: str | Path, split: str | None = None, task: str | None = None,
-           **_: Any) -> dict[str, Any]:
+def export(root: str | Path, out: str | Path, split: str | None = None, task: str | None = None, *,
+           force: bool = False, **_: Any) -> dict[str, Any]:
     if task is not None and task not in TASKS:
         raise ValueError(f"task must be one of {TASKS}")
-    out = _common.prepare_out(out, "yolo")
+    out = _common.prepare_out(out, "yolo", force=force)
     tasks = [task] if task else list(TASKS)
     items = list(_common.scenes(root, split))
     n_lines = {t: 0 for t in tasks}
