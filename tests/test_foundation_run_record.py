@@ -13,13 +13,13 @@ def _run(*args):
 
 
 def test_export_and_stats_record_their_options(toy_dataset, tmp_path):
-    _run("export", toy_dataset, "--format", "coco", "--out", tmp_path / "c.json")
+    _run("export", toy_dataset, "--format", "coco", "--out", tmp_path / "c.json", "--force")
     rec_path = tmp_path / "c.json.run.yaml"
     rec = yaml.safe_load(rec_path.read_text())
     assert rec["command"] == "parceldata export" and rec["options"]["format"] == "coco"
     assert rec["packages"]["parceldata"] and rec["packages"]["pycocotools"]
     first = rec_path.read_bytes()
-    _run("export", toy_dataset, "--format", "coco", "--out", tmp_path / "c.json")
+    _run("export", toy_dataset, "--format", "coco", "--out", tmp_path / "c.json", "--force")
     assert rec_path.read_bytes() == first  # no timestamp: the same command, the same bytes
     _run("stats", toy_dataset, "--out", tmp_path / "st")
     assert yaml.safe_load((tmp_path / "st" / "run.yaml").read_text())["command"] == "parceldata stats"
