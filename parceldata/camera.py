@@ -116,3 +116,36 @@ def metres_to_depth_png(depth_m: np.ndarray, depth_scale: float = 0.001) -> np.n
     d = np.asarray(depth_m, dtype=np.float64) / depth_scale
     d = np.where(np.isfinite(d) & (d > 0) & (d < 65535.5), np.rint(d), 0)
     return d.astype(np.uint16)
+
+
+# ------------------------------------------------------------------------- camera models ---
+
+# Horizontal fields of view of the intrinsics presets (degrees); pixels are square and the
+# principal point is the image centre. Kinect v1 colour/depth 57 deg; Kinect v2 depth camera
+# 70.6 deg; RealSense D435 colour camera 69.4 deg (the vendors' datasheets).
+CAMERA_HFOV_DEG: dict[str, float] = {"kinect_v1": 57.0, "kinect_v2": 70.6, "realsense_d435": 69.4}
+# The camera models the generator knows, in a fixed order (the keys of CAMERA_HFOV_DEG).
+CAMERA_MODELS: tuple[str, ...] = tuple(CAMERA_HFOV_DEG)
+
+
+# ------------------------------------------------------------------------ rays and planes ---
+
+def rays(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 2) pixels -> (N, 3) camera-frame ray directions with z = 1."""
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    K = np.asarray(K, dtype=np.float64)
+    return np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
+
+
+def intersect_plane(uv: np.ndarray, K: np.ndarray, plane) -> np.ndarray:
+    """(N, 2) pixels -> (N, 3) camera-frame points where their rays meet ``plane`` (metres).
+
+    ``plane`` is a :class:`parceldata.geometry.Plane` (``normal . p + offset = 0``) in the camera
+    frame. Rays parallel to the plane (or meeting it behind the camera) give NaN rows.
+    """
+    d = rays(uv, K)
+    denom = d @ plane.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -plane.offset / denom
+    t = np.where((np.abs(denom) > 1e-9) & (t > 0), t, np.nan)
+    return d * t[:, None]

@@ -14,10 +14,11 @@ rules the generator shares (:mod:`parceldata.labels`, :mod:`parceldata.geometry`
   (``ransac_rect``) or in the image when there is not (``mask_rect``), united with the visible face.
   A rectangle fitted to the visible part cannot see what is hidden, so without an annotated
   polygon the occlusion degree is an upper bound.
-* **occlusion degree**, **regions map**, the **pickable** flag and the **4 keypoints** (the central
-  picking rectangle, seed 000 eqs. 9-10) as :mod:`parceldata.labels` defines them.
-* **grasp**: pixel, camera-frame point (ray-plane intersection, so a hole at the grasp pixel does
-  not lose it), outward normal and Euler angles.
+* **occlusion degree**, **regions map**, the **pickable** flag, the **4 keypoints** (the central
+  picking rectangle, seed 000 eqs. 9-10) and the **grasp** (pixel, camera-frame point by ray-plane
+  intersection so a hole at the grasp pixel does not lose it, outward normal, Euler angles): computed
+  by :func:`parceldata.labels.face_labels`, the function the generator calls too; this module only
+  supplies the face (its masks, the picking rectangle and the fitted plane).
 
 Anything 3-D without depth (point, normal, Euler angles, tilt) is ``None``: absent, never invented.
 """
@@ -32,6 +33,7 @@ import numpy as np
 from scipy import ndimage
 
 from parceldata import camera, geometry, labels, masks
+from parceldata.camera import intersect_plane, rays  # noqa: F401  (re-exported: part of this module's API)
 from parceldata.geometry import Plane
 from parceldata.labels import PickRule
 from parceldata.schema import Parcel, SortingFace
@@ -74,26 +76,6 @@ class Face:
 
 
 # ------------------------------------------------------------------------------ plane helpers ---
-
-def rays(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(N, 2) pixels -> (N, 3) camera-frame ray directions with z = 1."""
-    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    K = np.asarray(K, dtype=np.float64)
-    return np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))], 1)
-
-
-def intersect_plane(uv: np.ndarray, K: np.ndarray, plane: Plane) -> np.ndarray:
-    """(N, 2) pixels -> (N, 3) camera-frame points where their rays meet ``plane`` (metres).
-
-    Rays parallel to the plane (or meeting it behind the camera) give NaN rows.
-    """
-    d = rays(uv, K)
-    denom = d @ plane.normal
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = -plane.offset / denom
-    t = np.where((np.abs(denom) > 1e-9) & (t > 0), t, np.nan)
-    return d * t[:, None]
-
 
 def _up_tilt_deg(normal_cam: np.ndarray, T_world_cam: np.ndarray | None) -> float:
     return labels.face_tilt_deg(normal_cam, T_world_cam)
@@ -274,44 +256,25 @@ def derive_parcel(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_w
     occ = None
     pickable = False
     normal_cam = normal_world = None
+    plane = face.plane
     if face.visible.any():
-        occ = labels.occlusion_degree(face.visible, face.complete)
         corners = face.corners_px
         centre = corners.mean(axis=0)
-        rect = labels.order_corners(centre + rule.picking_rect_scale * (corners - centre))
-        long_axis = None
-        plane = face.plane
+        rect = centre + rule.picking_rect_scale * (corners - centre)
         if plane is not None:
             # As the generator does: shrink the face's corners towards its centre on the face plane (3-D),
             # then project; shrinking the projected corners in the image is off under perspective.
             c3 = intersect_plane(corners, K, plane)
             if np.isfinite(c3).all() and (c3[:, 2] > 0).all():
-                rect = labels.order_corners(camera.project(labels.picking_rectangle_3d(c3, rule.picking_rect_scale), K))
-        if plane is not None:
-            # Seed 000 eqs. 9-10: the keypoints are the picking rectangle's corners on the face plane.
-            kp3 = intersect_plane(rect, K, plane)
-            if np.isfinite(kp3).all():
-                long_axis = kp3[1] - kp3[0]
+                rect = camera.project(labels.picking_rectangle_3d(c3, rule.picking_rect_scale), K)
             normal_cam = plane.normal
             if T_world_cam is not None:
                 nw = camera.rotate(T_world_cam, plane.normal)[0]
                 normal_world = tuple(float(x) for x in nw / np.linalg.norm(nw))
-        keypoints = labels.keypoints_from_px(rect, face.visible)
-        preferred = labels.diagonal_intersection(rect)
-        if plane is not None:
-            p = intersect_plane(preferred[None], K, plane)[0]
-            z = float(p[2]) if np.isfinite(p).all() else float(plane.centroid[2])
-            radius = labels.cup_radius_px(K, z, rule.cup_diameter_m)
-        else:
-            radius = 1.0  # no depth: the cup size in pixels is unknown; the seat must be a face interior pixel
-        (u, v), clearance = labels.choose_grasp_pixel(face.visible, preferred, radius)
-        grasp = labels.grasp_from_face((u, v), None, K, normal_cam, long_axis)
-        if plane is not None:
-            pc = intersect_plane(np.array([[u, v]]), K, plane)[0]
-            if np.isfinite(pc).all():
-                grasp = dataclasses.replace(grasp, point_cam=tuple(float(x) for x in pc))
-        tilt = labels.face_tilt_deg(normal_cam, T_world_cam) if normal_cam is not None else None
-        pickable = labels.is_pickable(rule, occ, clearance, radius, tilt)
+        lab = labels.face_labels(labels.FaceGeometry(visible=face.visible, complete=face.complete,
+                                                     picking_rect_px=rect, normal_cam=normal_cam, plane=plane),
+                                 K, T_world_cam, rule)
+        occ, keypoints, grasp, pickable = lab.occlusion_degree, lab.keypoints, lab.grasp, lab.pickable
     sorting_face = SortingFace(
         visible=masks.encode(face.visible), complete=masks.encode(face.complete),
         normal_cam=None if normal_cam is None else tuple(float(x) for x in normal_cam),

@@ -1,24 +1,37 @@
-"""Label derivation shared by the generator (from simulation ground truth) and the importers (from
-annotated masks and real depth): occlusion degree, the regions map, the pickable rule, keypoint
-order, the picking rectangle and the grasp.
+"""The one label pipeline of the generator (from simulation ground truth) and the importers (from
+annotated masks and real depth).
+
+:func:`face_labels` turns a parcel's sorting face, as its source knows it (:class:`FaceGeometry`:
+synth passes the exact geometry of the posed mesh, ``parceldata.derive`` the RANSAC plane fit), into
+its labels: occlusion degree, keypoints P1..P4, grasp (pixel, camera point, normal, frame) and the
+pickable flag. :func:`regions_map` then paints the scene's regions. Both sources call these and
+nothing else decides a label, so a rule changes in one place. The building blocks (keypoint order,
+picking rectangle, cup radius, grasp pixel, the pickable rule) are public for the tests and the
+toy-scene builder.
 
 The rules are written in datasets/README.md ("Label rules"); the constants here are their defaults.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from parceldata import camera, geometry
+from parceldata.geometry import Plane
 from parceldata.schema import REGION_BACKGROUND, REGION_PICKABLE, REGION_UNPICKABLE, Grasp, Keypoint
 
 
 @dataclass(frozen=True)
 class PickRule:
-    """When a parcel counts as ``pickable`` (datasets/README.md, "The pickable rule")."""
+    """When a parcel counts as ``pickable`` (datasets/README.md, "The pickable rule").
+
+    The same dataclass is the generator's ``labels`` config section (``synth/config.py``), so the
+    YAML keys are these field names.
+    """
 
     cup_diameter_m: float = 0.03  # suction cup diameter
     min_occlusion_degree: float = 0.5  # at least this share of the sorting face must be visible
@@ -198,3 +211,97 @@ def is_pickable(rule: PickRule, occ_degree: float | None, clearance: float, radi
     if tilt_deg is not None and tilt_deg > rule.max_face_tilt_deg:
         return False
     return True
+
+
+# ----------------------------------------------------------------------- the one pipeline ---
+
+@dataclass(frozen=True)
+class FaceGeometry:
+    """A parcel's sorting face as its source knows it: the input of :func:`face_labels`.
+
+    Masks are (H, W) bool. ``picking_rect_px`` is the central picking rectangle's 4 corners
+    projected to (u, v), in any order (the source builds it: on the mesh surface for synth, on the
+    fitted plane for imports). Everything 3-D is in the camera frame and may be absent (None) when
+    the source has no depth: then no 3-D label is invented.
+
+    How the 3-D fields are used:
+
+    * ``normal_cam``: the outward face normal (grasp normal, Euler angles, face tilt).
+    * ``plane``: the face plane (``parceldata.geometry.Plane``, camera frame). Pixels are lifted
+      onto it (ray-plane intersection) for the grasp x axis, the cup depth and the grasp point
+      wherever the fields below do not give them.
+    * ``long_axis_cam``: the grasp frame's x axis; None = P1->P2 lifted onto ``plane``.
+    * ``cup_depth_m``: the depth at which the cup's pixel radius is measured; None = the plane's
+      depth at the sorting position (its centroid's depth if the ray misses), or, without a plane, a
+      1 px radius (the cup size in pixels is unknown; the seat must be a face interior pixel).
+    * ``depth_m``: (H, W) metres, 0 = no reading; when given, the grasp point back-projects the
+      grasp pixel's reading; otherwise it is the grasp pixel lifted onto ``plane``.
+    """
+
+    visible: np.ndarray
+    complete: np.ndarray
+    picking_rect_px: np.ndarray
+    normal_cam: np.ndarray | None = None
+    plane: Plane | None = None
+    long_axis_cam: np.ndarray | None = None
+    cup_depth_m: float | None = None
+    depth_m: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class FaceLabels:
+    """The labels :func:`face_labels` derives for one parcel."""
+
+    occlusion_degree: float
+    keypoints: tuple[Keypoint, Keypoint, Keypoint, Keypoint]
+    grasp: Grasp | None  # None when no part of the face is visible
+    pickable: bool
+
+
+def face_labels(face: FaceGeometry, K: np.ndarray, T_world_cam: np.ndarray | None, rule: PickRule) -> FaceLabels:
+    """A parcel's labels from its sorting face (datasets/README.md, "Label rules").
+
+    Occlusion degree = visible / complete face pixels; keypoints = the picking rectangle's corners in
+    the P1..P4 order of :func:`order_corners`, with COCO visibility; the cup goes to the diagonals'
+    crossing when it fits there, else to the visible pixel farthest from the face border; the grasp
+    frame has z against the outward normal and x along the long axis; pickable by
+    :func:`is_pickable`. ``K`` 3x3; ``T_world_cam`` 4x4, or None (the tilt is then measured from the
+    camera's -z axis).
+    """
+    K = np.asarray(K, dtype=np.float64)
+    occ = occlusion_degree(face.visible, face.complete)
+    kp_uv = order_corners(face.picking_rect_px)
+    keypoints = keypoints_from_px(kp_uv, face.visible)
+    grasp, pickable = None, False
+    if face.visible.any():
+        preferred = diagonal_intersection(kp_uv)
+        depth = _cup_depth_m(face, preferred, K)
+        radius = 1.0 if depth is None else cup_radius_px(K, depth, rule.cup_diameter_m)
+        (u, v), clearance = choose_grasp_pixel(face.visible, preferred, radius)
+        grasp = grasp_from_face((u, v), face.depth_m, K, face.normal_cam, _grasp_x_axis(face, kp_uv, K))
+        if face.depth_m is None and face.plane is not None:
+            pc = camera.intersect_plane(np.array([[u, v]]), K, face.plane)[0]
+            if np.isfinite(pc).all():
+                grasp = dataclasses.replace(grasp, point_cam=tuple(float(x) for x in pc))
+        tilt = face_tilt_deg(face.normal_cam, T_world_cam) if face.normal_cam is not None else None
+        pickable = is_pickable(rule, occ, clearance, radius, tilt)
+    return FaceLabels(occlusion_degree=float(occ), keypoints=keypoints,  # type: ignore[arg-type]
+                      grasp=grasp, pickable=bool(pickable))
+
+
+def _cup_depth_m(face: FaceGeometry, preferred_uv: np.ndarray, K: np.ndarray) -> float | None:
+    if face.cup_depth_m is not None:
+        return float(face.cup_depth_m)
+    if face.plane is None:
+        return None
+    p = camera.intersect_plane(np.asarray(preferred_uv, dtype=np.float64)[None], K, face.plane)[0]
+    return float(p[2]) if np.isfinite(p).all() else float(face.plane.centroid[2])
+
+
+def _grasp_x_axis(face: FaceGeometry, kp_uv: np.ndarray, K: np.ndarray) -> np.ndarray | None:
+    if face.long_axis_cam is not None:
+        return face.long_axis_cam
+    if face.plane is None:
+        return None
+    kp3 = camera.intersect_plane(kp_uv, K, face.plane)
+    return kp3[1] - kp3[0] if np.isfinite(kp3).all() else None

@@ -19,13 +19,14 @@ from typing import Any
 import yaml
 
 from parceldata import records
+from parceldata.camera import CAMERA_MODELS
 from parceldata.errors import ConfigError
+from parceldata.labels import PickRule
 from parceldata.schema import CATEGORIES
 
 PRESET_DIR = Path(__file__).with_name("presets")
 PRESETS: tuple[str, ...] = ("default", "dim", "bright", "occlusion50", "tilt45", "tiny")
 LAYOUTS: tuple[str, ...] = ("bin", "pile", "pallet")
-CAMERA_MODELS: tuple[str, ...] = ("kinect_v1", "kinect_v2", "realsense_d435")
 LIGHT_LEVELS: tuple[str, ...] = ("dim", "normal", "bright")
 
 Range = tuple[float, float]
@@ -123,16 +124,6 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
-class LabelsConfig:
-    """The pickable rule (parceldata.labels.PickRule)."""
-
-    cup_diameter_m: float = 0.03
-    min_occlusion_degree: float = 0.5
-    max_face_tilt_deg: float = 60.0
-    picking_rect_scale: float = 0.5
-
-
-@dataclass(frozen=True)
 class PickConfig:
     """Physics-checked pick labels (synth/pick.py)."""
 
@@ -168,7 +159,7 @@ class GeneratorConfig:
     layout: LayoutConfig = field(default_factory=LayoutConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
-    labels: LabelsConfig = field(default_factory=LabelsConfig)
+    labels: PickRule = field(default_factory=PickRule)  # the pickable rule, shared with the importers
     pick: PickConfig = field(default_factory=PickConfig)
     occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     splits: dict[str, float] = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})

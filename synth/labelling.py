@@ -2,7 +2,8 @@
 
 Inputs are the simulator's ground truth: the instance ids the renderer saw, the clean metric depth,
 every parcel's pose and mesh, the camera, and the contact-derived supports. The label rules are
-those of ``parceldata.labels`` (shared with the importers); ``docs/synth.md`` writes them out.
+computed by ``parceldata.labels.face_labels`` (the importers call the same function); this module
+only supplies the exact face geometry. ``docs/synth.md`` writes the rules out.
 
 Amodal masks come from exact projection: every mesh triangle is projected through the pinhole
 camera and rasterised with the pixel-centre rule (:func:`rasterize_triangles`). That is exact for
@@ -22,7 +23,7 @@ from parceldata.synth.spec import SceneSpec
 
 from parceldata import camera, labels, masks
 from parceldata.labels import PickRule
-from parceldata.schema import Keypoint, Parcel, SortingFace
+from parceldata.schema import Parcel, SortingFace
 
 
 @dataclass(frozen=True)
@@ -122,20 +123,12 @@ def label_parcels(spec: SceneSpec, poses: dict[int, np.ndarray], instances: np.n
         centre_cam = camera.transform(T_cp, rect_local.mean(axis=0)[None])[0]
         front = float(normal_cam @ centre_cam) < 0  # the face turns towards the camera
         face_vis = (visible & complete) if front else np.zeros_like(visible)
-        occ = labels.occlusion_degree(face_vis, complete)
-        # Keypoints: corners of the central picking rectangle, projected and ordered P1..P4.
+        # Keypoints: corners of the central picking rectangle on the mesh surface, projected.
         pick_cam = camera.transform(T_cp, geo.picking_rectangle(region, rule.picking_rect_scale))
-        kp_uv = labels.order_corners(camera.project(pick_cam, K))
-        keypoints = _keypoints(kp_uv, face_vis)
-        grasp, pickable = None, False
-        if face_vis.any():
-            preferred = labels.diagonal_intersection(kp_uv)
-            radius = labels.cup_radius_px(K, float(centre_cam[2]), rule.cup_diameter_m)
-            px, clearance = labels.choose_grasp_pixel(face_vis, preferred, radius)
-            long_cam = T_cp[:3, :3] @ long_local
-            grasp = labels.grasp_from_face(px, depth_clean_m, K, normal_cam, long_cam)
-            tilt = labels.face_tilt_deg(normal_cam, T_world_cam)
-            pickable = labels.is_pickable(rule, occ, clearance, radius, tilt)
+        lab = labels.face_labels(labels.FaceGeometry(
+            visible=face_vis, complete=complete, picking_rect_px=camera.project(pick_cam, K), normal_cam=normal_cam,
+            long_axis_cam=T_cp[:3, :3] @ long_local, cup_depth_m=float(centre_cam[2]), depth_m=depth_clean_m),
+            K, T_world_cam, rule)
         faces_visible[iid] = face_vis
         info[iid] = FaceInfo(region=region, normal_world=normal_world)
         parcels.append(Parcel(
@@ -144,7 +137,7 @@ def label_parcels(spec: SceneSpec, poses: dict[int, np.ndarray], instances: np.n
             sorting_face=SortingFace(visible=masks.encode(face_vis), complete=masks.encode(complete),
                                      normal_cam=_unit(normal_cam), normal_world=_unit(normal_world),
                                      source="simulation"),
-            occlusion_degree=float(occ), pickable=bool(pickable), keypoints=keypoints, grasp=grasp,
+            occlusion_degree=lab.occlusion_degree, pickable=lab.pickable, keypoints=lab.keypoints, grasp=lab.grasp,
             size_m=tuple(float(x) for x in geo.size_m), pose_world=_mat(T), support=supports.get(iid, ())))
     regions = labels.regions_map(instances, faces_visible)
     return parcels, regions, info
@@ -154,11 +147,6 @@ def _project_tris(tris_local: np.ndarray, T_cam_parcel: np.ndarray, K: np.ndarra
     pts = camera.transform(T_cam_parcel, tris_local.reshape(-1, 3))
     pts[:, 2] = np.maximum(pts[:, 2], 1e-4)  # the camera is far above the stack; guard the division
     return camera.project(pts, K).reshape(-1, 3, 2)
-
-
-def _keypoints(uv: np.ndarray, face_visible: np.ndarray) -> tuple[Keypoint, Keypoint, Keypoint, Keypoint]:
-    """The shared rule of ``labels.keypoints_from_px``: 2 on the visible face, 1 hidden, 0 outside."""
-    return labels.keypoints_from_px(uv, face_visible)  # type: ignore[return-value]
 
 
 def _unit(v: np.ndarray) -> tuple[float, float, float]:

@@ -26,7 +26,6 @@ from scipy.spatial.transform import Rotation
 
 from parceldata import camera, geometry, io
 from parceldata.errors import ParcelDataError
-from parceldata.labels import PickRule
 from parceldata.schema import FORMAT_VERSION, Camera, Conditions, Lighting, Scene, SceneFiles, SimInfo
 
 SCENE_FILES = SceneFiles(rgb="rgb.png", depth="depth.png", depth_clean="depth_clean.png",
@@ -42,12 +41,6 @@ class GeneratedScene:
 
 class GenerationError(ParcelDataError):
     """No valid scene within ``physics.max_attempts``."""
-
-
-def pick_rule(cfg: GeneratorConfig) -> PickRule:
-    lc = cfg.labels
-    return PickRule(cup_diameter_m=lc.cup_diameter_m, min_occlusion_degree=lc.min_occlusion_degree,
-                    max_face_tilt_deg=lc.max_face_tilt_deg, picking_rect_scale=lc.picking_rect_scale)
 
 
 def settled_spec(cfg: GeneratorConfig, rng: np.random.Generator, sim: Simulator
@@ -89,7 +82,7 @@ def generate_scene(cfg: GeneratorConfig, *, scene_id: str, split: str, seed: int
 def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng: np.random.Generator, *,
             scene_id: str, split: str, seed: int, steps: int, rejected: list[str]) -> GeneratedScene:
     K = np.asarray(spec.camera.K)
-    parcels, regions, _ = label_parcels(spec, poses, render.instances, render.depth_m, supports, pick_rule(cfg))
+    parcels, regions, _ = label_parcels(spec, poses, render.instances, render.depth_m, supports, cfg.labels)
     rgb = sensor.rgb_noise(render.rgb, spec.rgb_noise_std, rng)
     if cfg.sensor.enabled:
         depth_sensor = sensor.sensor_depth(render.depth_m, render.rgb, K, cfg.sensor, rng)

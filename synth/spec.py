@@ -24,11 +24,6 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 Mat = tuple[tuple[float, ...], ...]
 
-# Horizontal fields of view of the intrinsics presets (degrees); pixels are square and the
-# principal point is the image centre. Kinect v1 colour/depth 57 deg; Kinect v2 depth camera
-# 70.6 deg; RealSense D435 colour camera 69.4 deg (the vendors' datasheets).
-CAMERA_HFOV_DEG: dict[str, float] = {"kinect_v1": 57.0, "kinect_v2": 70.6, "realsense_d435": 69.4}
-
 # Express-box catalogue, metres (L, W, H): the Chinese postal standard cartons No. 1-12
 # (the boxes of the papers' Chinese express scenes, seeds 000, 001 and 004).
 BOX_CATALOGUE: tuple[Vec3, ...] = (
@@ -362,7 +357,7 @@ def sample_camera(cfg: GeneratorConfig, rng: np.random.Generator, support: Suppo
     """Intrinsics from the model preset; a pose framing the workspace with the configured tilt and yaw."""
     c = cfg.camera
     W, H = cfg.image.width, cfg.image.height
-    f = 0.5 * W / math.tan(math.radians(CAMERA_HFOV_DEG[c.model]) / 2)
+    f = 0.5 * W / math.tan(math.radians(cam.CAMERA_HFOV_DEG[c.model]) / 2)
     K = cam.intrinsics(f, f, (W - 1) / 2.0, (H - 1) / 2.0)
     tilt = float(rng.uniform(*c.tilt_deg))
     yaw = math.radians(float(rng.uniform(*c.yaw_deg)))
