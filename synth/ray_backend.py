@@ -1,7 +1,8 @@
 """The Ray backend of the generation runner: the same shards, sent to a Ray cluster.
 
-Each shard runs as one Ray task (``parceldata.synth.runner.run_shard``) in a fresh worker process
-(``max_calls=1``, which bounds memory as the local backend's process-per-shard does). Tasks write
+Each shard runs as one Ray task (``parceldata.synth.shard.run_shard``, the contract the local pool
+runs too) in a fresh worker process (``max_calls=1``, which bounds memory as the local backend's
+process-per-shard does). Tasks write
 their scenes straight into the output folder, so on a multi-node cluster ``--out`` must be a path
 that every node sees (a shared filesystem); the driver only aggregates the small per-scene summaries
 and writes the manifest. Scenes are pure functions of (config, seed) and every write is atomic, so
@@ -18,7 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from parceldata.synth.runner import RunSpec, SceneSummary, SceneTask, run_shard
+from parceldata.synth.shard import RunSpec, SceneSummary, SceneTask, run_shard
 
 from parceldata.errors import ParcelDataError
 

@@ -18,39 +18,40 @@ files; started again with the same command it removes the leftovers, keeps the f
 missing ones and ends with the same bytes as an uninterrupted run. A folder holding a dataset (or an
 interrupted run) of another config is refused.
 
-Workers: the local backend runs each shard in a fresh process (``forkserver`` with the scene module
-preloaded, so a process costs a fork, not an import), at most ``workers`` at a time. Restarting per
-shard bounds the memory of long runs (PyBullet clients, renderer buffers, allocator fragmentation)
-whatever the number of scenes. The parent holds O(1) state per scene (a split name and a done flag),
-aggregates counts as scenes finish, and builds the manifest from the plan.
+This module is the runner's front: it checks the arguments, takes the folder, runs the plan on a
+backend, shows progress and writes the manifest. The parent holds O(1) state per scene (a split
+name and a done flag), aggregates counts as scenes finish, and builds the manifest from the plan.
+The other jobs have their own modules:
+
+* :mod:`parceldata.synth.shard`: the shard contract of every backend (``RunSpec``, ``SceneTask``,
+  ``SceneSummary``, ``run_shard``);
+* :mod:`parceldata.synth.plan`: splits, seeds and shards;
+* :mod:`parceldata.synth.folder`: folder identity checks, the lock, the resume check;
+* :mod:`parceldata.synth.local_pool`: the local backend (a fresh ``forkserver`` process per shard,
+  at most ``workers`` at a time);
+* :mod:`parceldata.synth.ray_backend`: the Ray backend.
 """
 
 from __future__ import annotations
 
-import ctypes
-import dataclasses
-import fcntl
-import importlib
 import math
-import multiprocessing as mp
-import multiprocessing.connection as mp_connection
 import os
-import pickle
-import signal
 import sys
 import time
-import traceback
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-from parceldata.synth.seeds import assign_splits, check_fractions, scene_seed
+from parceldata.synth import folder, local_pool, plan, ray_backend
+from parceldata.synth.folder import CONFIG_FILE, STATE_FILE
+from parceldata.synth.seeds import check_fractions
+from parceldata.synth.shard import PARCEL_FIELDS as _OPTIONAL_PARCEL_FIELDS  # the name build_manifest uses
+from parceldata.synth.shard import RunSpec, SceneSummary, SceneTask, run_shard, scene_id_of
 
 from parceldata import __version__, io
-from parceldata.errors import FormatError, ParcelDataError
+from parceldata.errors import ParcelDataError
 from parceldata.schema import (
     CATEGORIES,
     FORMAT_NAME,
@@ -58,380 +59,14 @@ from parceldata.schema import (
     SPLITS,
     Counts,
     Manifest,
-    Parcel,
-    Scene,
     Source,
     default_categories,
 )
 
-STATE_FILE = ".generate.json"
-CONFIG_FILE = "config.yaml"
+__all__ = ["CONFIG_FILE", "DEFAULT_SCENE_FN", "STATE_FILE", "RunResult", "RunSpec", "SceneSummary", "SceneTask",
+           "build_manifest", "generate_dataset", "run_shard"]
+
 DEFAULT_SCENE_FN = "parceldata.synth.scene:generate_scene"
-MAX_SHARD = 32  # scenes per worker process, at most
-_OPTIONAL_PARCEL_FIELDS = tuple(f.name for f in dataclasses.fields(Parcel))
-
-
-# ------------------------------------------------------------------------------------- plan ---
-
-@dataclass(frozen=True)
-class RunSpec:
-    """Everything the bytes of a run depend on, besides the code.
-
-    ``config`` is the resolved generator config in JSON types; the manifest records it (with the base
-    seed under ``base_seed``) as ``source.config`` and its hash identifies the run. ``cfg`` is the
-    object handed to the scene function (a ``parceldata.synth.config.GeneratorConfig``); it must be picklable.
-    """
-
-    cfg: Any
-    config: dict[str, Any]
-    base_seed: int
-    split_fractions: dict[str, float]
-    name: str = "synth"
-
-    @property
-    def source_config(self) -> dict[str, Any]:
-        if "base_seed" in self.config:
-            raise ValueError("the resolved config must not hold a key 'base_seed'; the runner adds it")
-        return {**self.config, "base_seed": int(self.base_seed)}
-
-    @property
-    def config_hash(self) -> str:
-        return io.config_hash(self.source_config)
-
-
-@dataclass(frozen=True)
-class SceneTask:
-    index: int
-    scene_id: str
-    split: str
-    seed: int
-
-
-@dataclass(frozen=True)
-class SceneSummary:
-    """What the manifest needs to know of one finished scene."""
-
-    scene_id: str
-    split: str
-    parcels: int
-    per_category: tuple[tuple[str, int], ...]
-    resamples: int
-    present_fields: tuple[str, ...]  # Parcel fields that are not null in at least one parcel
-
-    @staticmethod
-    def of(scene: Scene, resamples: int) -> SceneSummary:
-        cats = Counter(p.category for p in scene.parcels)
-        present = tuple(f for f in _OPTIONAL_PARCEL_FIELDS
-                        if any(getattr(p, f) is not None for p in scene.parcels))
-        return SceneSummary(scene_id=scene.scene_id, split=scene.split, parcels=len(scene.parcels),
-                            per_category=tuple(sorted(cats.items())), resamples=int(resamples),
-                            present_fields=present)
-
-
-def scene_id_of(index: int) -> str:
-    return f"{index:06d}"
-
-
-def plan_splits(n_scenes: int, spec: RunSpec) -> list[str]:
-    return assign_splits(n_scenes, spec.split_fractions)
-
-
-def task_of(index: int, split: str, spec: RunSpec) -> SceneTask:
-    return SceneTask(index=index, scene_id=scene_id_of(index), split=split,
-                     seed=scene_seed(spec.base_seed, split, index))
-
-
-def shard_size_for(todo: int, workers: int) -> int:
-    """About 4 shards per worker for short runs (load balance), at most ``MAX_SHARD`` scenes each."""
-    return max(1, min(MAX_SHARD, math.ceil(todo / max(1, 4 * workers))))
-
-
-# ---------------------------------------------------------------------------- scene worker ---
-
-def resolve_scene_fn(path: str) -> Callable[..., Any]:
-    """``"package.module:function"`` -> the function (strings travel to workers on any backend)."""
-    mod, _, name = path.partition(":")
-    if not mod or not name:
-        raise ValueError(f"scene function must be 'module:function', got {path!r}")
-    fn = importlib.import_module(mod)
-    for part in name.split("."):
-        fn = getattr(fn, part)
-    return fn  # type: ignore[return-value]
-
-
-def generate_one(out: str | Path, cfg: Any, task: SceneTask, scene_fn: Callable[..., Any],
-                 guard: Callable[[], None] | None = None) -> SceneSummary:
-    """Generate one scene, check it is the planned one, write it atomically and summarise it.
-
-    ``guard`` runs just before the write; a worker uses it to stop when its run is gone.
-    """
-    gen = scene_fn(cfg, scene_id=task.scene_id, split=task.split, seed=task.seed)
-    scene = gen.scene
-    if (scene.scene_id, scene.split, scene.seed) != (task.scene_id, task.split, task.seed):
-        raise RuntimeError(f"scene function returned scene {scene.scene_id!r} split {scene.split!r} seed "
-                           f"{scene.seed!r} for task {task}")
-    if _resamples_of(scene) != gen.resamples:
-        raise RuntimeError(f"scene {scene.scene_id}: {gen.resamples} resamples but scene.sim says "
-                           f"{scene.sim!r}; they must agree (sim.attempts = 1 + resamples)")
-    if guard is not None:
-        guard()
-    io.write_scene(out, scene, gen.arrays)
-    return SceneSummary.of(scene, gen.resamples)
-
-
-def _resamples_of(scene: Scene) -> int:
-    return scene.sim.attempts - 1 if scene.sim is not None else 0
-
-
-def run_shard(out: str, cfg: Any, tasks: Sequence[SceneTask], scene_fn: str,
-              on_scene: Callable[[SceneSummary], None] | None = None,
-              guard: Callable[[], None] | None = None) -> list[SceneSummary]:
-    """Generate and write the scenes of one shard, in order; the unit of work of every backend."""
-    fn = resolve_scene_fn(scene_fn)
-    out_list = []
-    for task in tasks:
-        s = generate_one(out, cfg, task, fn, guard)
-        out_list.append(s)
-        if on_scene is not None:
-            on_scene(s)
-    return out_list
-
-
-def _die_with_parent() -> None:
-    """Ask Linux to SIGKILL this worker when its parent (the fork server) dies: a backstop for the
-    ``alive`` pipe check below, so a killed run leaves no writers behind."""
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-
-
-def _local_worker(out: str, cfg_blob: bytes, tasks: Sequence[SceneTask], scene_fn: str, conn: Any,
-                  alive: Any) -> None:
-    """Body of one local worker process: one shard, one message per scene on ``conn``, then exit.
-
-    ``alive`` is the read end of a pipe whose only write end the main process holds: it reads as
-    end-of-file the moment the main process dies (``kill -9`` included, zombie or not), and the worker
-    checks it before each write, so it never writes into a folder that a restarted run may be cleaning.
-    """
-    _die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
-
-    def guard() -> None:
-        if alive.poll(0):  # EOF: the run we belong to is gone
-            os._exit(1)
-
-    try:
-        guard()
-        run_shard(out, pickle.loads(cfg_blob), tasks, scene_fn, on_scene=lambda s: conn.send(("scene", s)),
-                  guard=guard)
-    except BaseException as e:  # report everything; the parent decides
-        tb = traceback.format_exc()
-        try:
-            blob = pickle.dumps(e)
-            pickle.loads(blob)
-        except Exception:
-            blob = b""
-        try:
-            conn.send(("error", blob, tb))
-        finally:
-            os._exit(1)
-    conn.close()
-
-
-def _mp_context(scene_fn: str) -> mp.context.BaseContext:
-    if "forkserver" in mp.get_all_start_methods():
-        ctx = mp.get_context("forkserver")
-        # Preloading imports numpy, OpenCV, PyBullet and the scene code once, in the fork server. (On
-        # Python 3.11 the server ignores the parent's sys.path, so a scene module that is importable only
-        # through it, such as a test's, is imported again by each worker: slower, not wrong.)
-        ctx.set_forkserver_preload(["parceldata.synth.runner", scene_fn.partition(":")[0]])
-        return ctx
-    return mp.get_context("spawn")
-
-
-def run_local(out: Path, spec: RunSpec, shards: Iterator[list[SceneTask]], *, workers: int, scene_fn: str
-              ) -> Iterator[SceneSummary]:
-    """Run shards in fresh worker processes, at most ``workers`` at once; yield scenes as they finish.
-
-    Each worker reports on its own pipe; the parent sleeps in ``multiprocessing.connection.wait`` on
-    the pipes and the processes' sentinels, so a finished shard is replaced at once.
-    """
-    ctx = _mp_context(scene_fn)
-    alive_r, alive_w = ctx.Pipe(duplex=False)  # only this process holds alive_w
-    cfg_blob = pickle.dumps(spec.cfg)
-    running: dict[int, _Shard] = {}
-    shards = iter(shards)
-    exhausted = False
-    next_no = 0
-    try:
-        while True:
-            while not exhausted and len(running) < workers:
-                try:
-                    tasks = next(shards)
-                except StopIteration:
-                    exhausted = True
-                    break
-                r, w = ctx.Pipe(duplex=False)
-                p = ctx.Process(target=_local_worker, name=f"parceldata-shard-{next_no}",
-                                args=(str(out), cfg_blob, tasks, scene_fn, w, alive_r), daemon=True)
-                p.start()
-                w.close()  # the worker holds the write end now
-                running[next_no] = _Shard(p, r, len(tasks))
-                next_no += 1
-            if not running:
-                return
-            by_handle = {}
-            for no, sh in running.items():
-                by_handle[sh.conn] = no
-                by_handle[sh.process.sentinel] = no
-            for ready in mp_connection.wait(list(by_handle)):
-                no = by_handle[ready]
-                if no not in running:
-                    continue
-                sh = running[no]
-                yield from sh.drain(no)
-                if ready is sh.process.sentinel or sh.eof:
-                    sh.process.join()
-                    yield from sh.drain(no)
-                    sh.finish(no)
-                    del running[no]
-    finally:
-        for sh in running.values():
-            if sh.process.is_alive():
-                sh.process.terminate()
-        for sh in running.values():
-            sh.process.join(timeout=10)
-            sh.conn.close()
-        alive_r.close()
-        alive_w.close()
-
-
-class _Shard:
-    """A running worker process, its result pipe and the scenes still to come from it."""
-
-    def __init__(self, process: Any, conn: Any, n: int) -> None:
-        self.process, self.conn, self.remaining, self.eof = process, conn, n, False
-
-    def drain(self, no: int) -> Iterator[SceneSummary]:
-        while not self.eof and self.conn.poll(0):
-            try:
-                msg = self.conn.recv()
-            except (EOFError, OSError):
-                self.eof = True
-                break
-            if msg[0] == "scene":
-                self.remaining -= 1
-                yield msg[1]
-            else:
-                _raise_worker_error(no, msg[1], msg[2])
-
-    def finish(self, no: int) -> None:
-        code = self.process.exitcode
-        self.conn.close()
-        if self.remaining and code:
-            raise RuntimeError(f"worker of shard {no} died with exit code {code} before it finished its scenes "
-                               f"(out of memory or a simulator crash?); run the same command again to resume")
-        if self.remaining:
-            raise RuntimeError(f"worker of shard {no} exited without finishing its scenes")
-
-
-def _raise_worker_error(shard_no: int, blob: bytes, tb: str) -> None:
-    exc = None
-    if blob:
-        try:
-            exc = pickle.loads(blob)
-        except Exception:
-            exc = None
-    if isinstance(exc, ParcelDataError):
-        raise exc
-    if isinstance(exc, KeyboardInterrupt):
-        raise exc
-    raise RuntimeError(f"a worker failed in shard {shard_no}:\n{tb}")
-
-
-# ------------------------------------------------------------------------------ the folder ---
-
-def _state(spec: RunSpec) -> dict[str, Any]:
-    return {"what": "an interrupted `parceldata generate` run; run the same command again to finish it",
-            "format_version": FORMAT_VERSION, "config_hash": spec.config_hash}
-
-
-def _refuse(out: Path, why: str) -> ParcelDataError:
-    return ParcelDataError(f"{why}; refusing to mix two datasets in one folder", file=out,
-                           hint="choose another --out, or delete the folder to start over")
-
-
-def _check_folder(out: Path, spec: RunSpec, n_scenes: int) -> None:
-    """Refuse a folder that holds anything but a dataset or an interrupted run of this very config."""
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise ParcelDataError("exists and is not a folder", file=out, hint="choose another --out")
-    ours = spec.config_hash
-    manifest_path = out / io.MANIFEST
-    state_path = out / STATE_FILE
-    known = False
-    if manifest_path.exists():
-        try:
-            m = io.read_manifest(out)
-        except FormatError as e:
-            raise _refuse(out, f"it holds a dataset.json that cannot be read ({e})") from None
-        if m.source.kind != "synth":
-            raise _refuse(out, f"it holds a dataset made by '{m.source.kind}', not by generate")
-        if m.source.config_hash != ours:
-            raise _refuse(out, f"it holds a dataset of another config ({m.source.config_hash[:19]}..., "
-                               f"this run is {ours[:19]}...)")
-        known = True
-    if state_path.exists():
-        try:
-            st = io.read_json(state_path)
-        except FormatError as e:
-            raise _refuse(out, f"its {STATE_FILE} cannot be read ({e})") from None
-        h = st.get("config_hash") if isinstance(st, dict) else None
-        if h != ours:
-            raise _refuse(out, f"it holds an interrupted run of another config ({str(h)[:19]}..., this run is "
-                               f"{ours[:19]}...)")
-        known = True
-    config_path = out / CONFIG_FILE
-    if config_path.exists():
-        try:
-            h = io.config_hash(yaml.safe_load(config_path.read_text(encoding="utf-8")))
-        except (yaml.YAMLError, UnicodeDecodeError, ValueError, TypeError) as e:
-            raise _refuse(out, f"its {CONFIG_FILE} cannot be read ({e})") from None
-        if h != ours:
-            raise _refuse(out, f"its {CONFIG_FILE} is of another config ({h[:19]}..., this run is {ours[:19]}...)")
-        known = True
-    if not known:
-        others = sorted(p.name for p in out.iterdir() if not p.name.startswith(".tmp-"))
-        if others:
-            shown = ", ".join(others[:5]) + (", ..." if len(others) > 5 else "")
-            raise _refuse(out, f"it is not empty ({shown}) and holds no generate run")
-    extra = [sid for sid in io.finished_scene_ids(out) if not (sid.isdigit() and int(sid) < n_scenes)]
-    if extra:
-        raise ParcelDataError(f"holds {len(extra)} scene(s) beyond --scenes {n_scenes} (e.g. {extra[0]})",
-                              file=out / io.SCENES_DIR,
-                              hint="pass a --scenes at least as large as the earlier run's, or use another --out")
-
-
-def _lock(out: Path) -> int:
-    fd = os.open(out, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        raise ParcelDataError("another `parceldata generate` is writing into this folder", file=out,
-                              hint="wait for it to finish, or choose another --out") from None
-    return fd
-
-
-def config_yaml(spec: RunSpec) -> bytes:
-    head = (f"# The resolved config of this dataset, as `parceldata generate` ran it.\n"
-            f"# config_hash: {spec.config_hash}\n")
-    return (head + yaml.safe_dump(spec.source_config, sort_keys=False, default_flow_style=False,
-                                  allow_unicode=False, width=100)).encode()
 
 
 # --------------------------------------------------------------------------------- the run ---
@@ -462,27 +97,6 @@ class _Totals:
         self.resamples += s.resamples
         self.per_category.update(dict(s.per_category))
         self.present.update(s.present_fields)
-
-
-def _verify_finished(out: Path, n_scenes: int, splits: list[str], spec: RunSpec,
-                     warn: Callable[[str], None]) -> tuple[bytearray, list[SceneSummary]]:
-    """Check the finished scenes of an earlier run; returns done flags and their summaries."""
-    done = bytearray(n_scenes)
-    kept = []
-    for sid in io.finished_scene_ids(out):
-        i = int(sid)
-        task = task_of(i, splits[i], spec)
-        try:
-            scene = io.load_scene_record(out, sid)
-        except ParcelDataError as e:
-            warn(f"scene {sid} from the earlier run is damaged and will be made again ({e})")
-            continue
-        if (scene.split, scene.seed) != (task.split, task.seed):
-            raise _refuse(out, f"scene {sid} has split {scene.split!r} and seed {scene.seed} but this run plans "
-                               f"{task.split!r} and {task.seed}, so it belongs to another run")
-        kept.append(SceneSummary.of(scene, _resamples_of(scene)))
-        done[i] = 1
-    return done, kept
 
 
 def build_manifest(spec: RunSpec, splits: list[str], totals: _Totals) -> Manifest:
@@ -520,25 +134,23 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
         raise ParcelDataError(f"unknown backend {backend!r}; use local or ray", field="backend")
     check_fractions(spec.split_fractions)
     if backend == "ray":
-        from parceldata.synth.ray_backend import import_ray
-
-        import_ray()  # refuse before touching the folder when the extra is missing
-    _check_folder(out, spec, n_scenes)
+        ray_backend.import_ray()  # refuse before touching the folder when the extra is missing
+    folder.check_folder(out, spec, n_scenes)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:  # a file on the path, no permission, a read-only filesystem, ...
         raise ParcelDataError(f"cannot create the output folder ({e.strerror or e})", file=out,
                               field="--out", hint="choose another --out") from None
-    lock = _lock(out)
+    lock = folder.lock(out)
     try:
-        _check_folder(out, spec, n_scenes)  # again, now that no other run can change the folder
-        io.atomic_write_json(out / STATE_FILE, _state(spec))
-        io.atomic_write_bytes(out / CONFIG_FILE, config_yaml(spec))
+        folder.check_folder(out, spec, n_scenes)  # again, now that no other run can change the folder
+        io.atomic_write_json(out / STATE_FILE, folder.state_record(spec))
+        io.atomic_write_bytes(out / CONFIG_FILE, folder.config_yaml(spec))
         cleaned = io.clean_partial(out)
         if cleaned:
             log(f"removed {cleaned} half-written file(s) or folder(s) of an interrupted run")
-        splits = plan_splits(n_scenes, spec)
-        done, kept = _verify_finished(out, n_scenes, splits, spec, log)
+        splits = plan.plan_splits(n_scenes, spec)
+        done, kept = folder.verify_finished(out, n_scenes, splits, spec, log)
         totals = _Totals()
         for s in kept:
             totals.add(s)
@@ -549,26 +161,15 @@ def generate_dataset(out: str | Path, spec: RunSpec, n_scenes: int, *, workers: 
             # Extending a finished run: its old manifest would list fewer scenes than the folder will hold
             # while this run works (or after it is interrupted); without one, the folder reads as unfinished.
             (out / io.MANIFEST).unlink(missing_ok=True)
-        size = shard_size or shard_size_for(todo, workers)
-
-        def shards() -> Iterator[list[SceneTask]]:
-            batch: list[SceneTask] = []
-            for i in range(n_scenes):
-                if not done[i]:
-                    batch.append(task_of(i, splits[i], spec))
-                    if len(batch) == size:
-                        yield batch
-                        batch = []
-            if batch:
-                yield batch
+        size = shard_size or plan.shard_size_for(todo, workers)
 
         if todo:
             if backend == "local":
-                stream = run_local(out, spec, shards(), workers=workers, scene_fn=scene_fn)
+                stream = local_pool.run_local(out, spec, plan.shards(n_scenes, splits, done, spec, size),
+                                              workers=workers, scene_fn=scene_fn)
             else:
-                from parceldata.synth.ray_backend import run_ray
-
-                stream = run_ray(out, spec, shards(), workers=workers, address=address, scene_fn=scene_fn)
+                stream = ray_backend.run_ray(out, spec, plan.shards(n_scenes, splits, done, spec, size),
+                                             workers=workers, address=address, scene_fn=scene_fn)
             bar = _bar(todo, progress)
             lines = _Lines(todo, log) if progress is None and bar.disable else None
             try:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from parceldata.synth import runner
+from parceldata.synth import folder, runner
 from parceldata.synth.seeds import SPLIT_CODES, assign_splits, check_fractions, scene_seed, split_of_seed
 
 from parceldata import io, testing
@@ -194,7 +194,7 @@ def test_resume_cleans_leftovers_remakes_damaged_scenes_and_matches(reference, t
     # What a kill -9 can leave: no manifest yet, the state file, half-written temporaries, and
     # scenes that were never made.
     (out / io.MANIFEST).unlink()
-    io.atomic_write_json(out / runner.STATE_FILE, runner._state(spec()))
+    io.atomic_write_json(out / runner.STATE_FILE, folder.state_record(spec()))
     for sid in ("000003", "000007"):
         shutil.rmtree(out / io.SCENES_DIR / sid)
     half = out / io.SCENES_DIR / ".tmp-000003-abcd"
@@ -272,7 +272,7 @@ def test_a_dataset_of_another_config_is_refused(reference, tmp_path):
 def test_an_interrupted_run_of_another_config_is_refused(tmp_path):
     out = tmp_path / "interrupted"
     out.mkdir()
-    io.atomic_write_json(out / runner.STATE_FILE, runner._state(spec(seed=99)))
+    io.atomic_write_json(out / runner.STATE_FILE, folder.state_record(spec(seed=99)))
     with pytest.raises(ParcelDataError, match="interrupted run of another config"):
         gen(out, 3)
 
