@@ -96,6 +96,13 @@ class PhysicsConfig:
     penetration_tol_m: float = 0.006  # deeper contacts than this: interpenetrating
     workspace_margin_m: float = 0.05  # a parcel centre this far outside the support: out of workspace
     max_attempts: int = 12  # deterministic resamples before giving up
+    # Contact and damping (PyBullet changeDynamics); a parcel's lateral friction and restitution are
+    # per material (synth/spec.py).
+    support_friction: float = 0.6  # lateral friction of the bin, the pallet and the platform
+    spinning_friction: float = 0.002  # parcels' torsional friction about the contact normal
+    rolling_friction: float = 0.0005  # parcels' rolling friction
+    linear_damping: float = 0.04  # parcels' velocity damping
+    angular_damping: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -317,6 +324,8 @@ def _check(cfg: GeneratorConfig, source: str) -> None:
          "flying_pixel_prob + edge_dropout_prob must not exceed 1")
     need(0 < cfg.sensor.min_range_m < cfg.sensor.max_range_m, "sensor.min_range_m",
          "must be positive and below max_range_m")
+    for key in ("support_friction", "spinning_friction", "rolling_friction", "linear_damping", "angular_damping"):
+        need(getattr(cfg.physics, key) >= 0, f"physics.{key}", "must not be negative")
     need(cfg.labels.cup_diameter_m > 0, "labels.cup_diameter_m", "must be positive")
     need(0 < cfg.labels.picking_rect_scale <= 1, "labels.picking_rect_scale", "must lie in (0, 1]")
     need(0 <= cfg.labels.min_occlusion_degree <= 1, "labels.min_occlusion_degree", "must lie in [0, 1]")

@@ -33,7 +33,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-import pybullet as p
 from parceldata.synth import assets
 from parceldata.synth.config import GeneratorConfig
 from parceldata.synth.sim import Simulator, pq_to_pose
@@ -114,8 +113,7 @@ class _Trials:
         self.ref = self.read()
 
     def read(self) -> dict[int, PQ]:
-        s = self.sim
-        return {iid: p.getBasePositionAndOrientation(b, physicsClientId=s.cid) for iid, b in sorted(s.body_of.items())}
+        return self.sim.base_states()
 
     # ------------------------------------------------------------------------------ geometry --
     def _path_clear(self, state: dict[int, PQ], target: int, rise_m: float) -> bool:
@@ -137,30 +135,26 @@ class _Trials:
         if not near:
             return True
         heights = np.linspace(0.0, rise_m, int(np.ceil(rise_m / (2 * m))) + 1)
-        shape = s.shape_of[target]
         for i in near:
             for h in heights:
-                if p.getClosestPoints(bodyA=s.body_of[i], bodyB=-1, distance=m, collisionShapeB=shape,
-                                      collisionShapePositionB=[pos[0], pos[1], pos[2] + float(h)],
-                                      collisionShapeOrientationB=list(orn), physicsClientId=s.cid):
+                if s.shape_within(i, target, [pos[0], pos[1], pos[2] + float(h)], list(orn), m):
                     return False
         return True
 
     # ------------------------------------------------------------------------------- physics --
     def _set_state(self, state: dict[int, PQ]) -> None:
         s = self.sim
-        assert set(state) == set(s.body_of), "the world holds exactly the parcels of the state"
+        assert set(state) == set(s.parcel_ids()), "the world holds exactly the parcels of the state"
         for iid, (pos, orn) in sorted(state.items()):
-            p.resetBasePositionAndOrientation(s.body_of[iid], pos, orn, physicsClientId=s.cid)
-            p.resetBaseVelocity(s.body_of[iid], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=s.cid)
+            s.set_base_state(iid, pos, orn)
 
     def _others_at_rest(self, target: int) -> bool:
         ph, s = self.cfg.physics, self.sim
         lin2, ang2 = ph.rest_linear_mps ** 2, ph.rest_angular_rps ** 2
-        for iid, body in sorted(s.body_of.items()):
+        for iid in s.parcel_ids():
             if iid == target:
                 continue
-            v, w = p.getBaseVelocity(body, physicsClientId=s.cid)
+            v, w = s.velocity(iid)
             if v[0] * v[0] + v[1] * v[1] + v[2] * v[2] >= lin2 or w[0] * w[0] + w[1] * w[1] + w[2] * w[2] >= ang2:
                 return False
         return True
@@ -175,17 +169,14 @@ class _Trials:
         if self._path_clear(state, target, pk.lift_height_m):
             self.skipped += 1
             return Disturbance(0.0, 0.0), {i: v for i, v in state.items() if i != target}
-        body = s.body_of[target]
         pos, orn = state[target]
-        con = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(pos),
-                                 childFrameOrientation=list(orn), physicsClientId=s.cid)
+        con = s.attach_suction(target, list(pos), list(orn))
         calm = 0
         total = pk.lift_steps + pk.hold_steps
         for k in range(1, total + 1):
             if k <= pk.lift_steps:
                 pivot = [pos[0], pos[1], pos[2] + pk.lift_height_m * k / pk.lift_steps]
-                p.changeConstraint(con, jointChildPivot=pivot, jointChildFrameOrientation=list(orn),
-                                   maxForce=pk.max_force_n, physicsClientId=s.cid)
+                s.move_suction(con, pivot, list(orn), pk.max_force_n)
             s.step(1)
             if k % CHECK_EVERY == 0 and k < total:
                 if self._others_at_rest(target):
@@ -197,7 +188,7 @@ class _Trials:
                 else:
                     calm = 0
         after = self.read()
-        p.removeConstraint(con, physicsClientId=s.cid)
+        s.release_suction(con)
         self.count += 1
         return (disturbance(_matrices(state), _matrices(after), target),
                 {i: v for i, v in after.items() if i != target})

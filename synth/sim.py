@@ -10,18 +10,72 @@ same commands give the same simulation in any process.
 
 from __future__ import annotations
 
+import functools
 import os
+import sys
 import tempfile
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
-import pybullet as p
 from parceldata.synth import assets
 from parceldata.synth.config import PhysicsConfig
 from parceldata.synth.spec import CameraSpec, LightSpec, ParcelSpec, SceneSpec
 
 from parceldata.errors import ConfigError
+
+
+def _import_pybullet() -> Any:
+    """``import pybullet`` without its "pybullet build time: ..." banner.
+
+    The C module prints the banner on import straight to the process's file descriptors (not through
+    ``sys.stdout``), where it splits the progress bar; fds 1 and 2 point at the null device meanwhile.
+    """
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        import pybullet
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+    return pybullet
+
+
+# The only module that imports pybullet: everything else goes through a Simulator.
+p = _import_pybullet()
+
+
+class BoundClient:
+    """pybullet's API bound to one physics client: ``client.stepSimulation()`` calls
+    ``pybullet.stepSimulation(physicsClientId=client.id)``.
+
+    The client id is bound once (as kubric's PyBullet simulator and ``pybullet_utils.bullet_client``
+    do), so no call can reach another client's world by a forgotten keyword. Constants
+    (``p.GEOM_BOX``) are read from the module.
+    """
+
+    def __init__(self, client_id: int) -> None:
+        self.id = client_id
+
+    def __getattr__(self, name: str) -> Any:
+        fn = getattr(p, name)
+        if not callable(fn):
+            raise AttributeError(f"pybullet.{name} is not a function; read constants from the pybullet module")
+        bound = functools.partial(fn, physicsClientId=self.id)
+        self.__dict__[name] = bound
+        return bound
 
 GRAVITY = -9.81
 FLOOR_RGB = (0.55, 0.55, 0.52)
@@ -135,7 +189,7 @@ class Simulator:
 
     def __init__(self, physics: PhysicsConfig, *, renderer: str = "tiny") -> None:
         self.physics = physics
-        self.cid = p.connect(p.DIRECT)
+        self.pb = BoundClient(p.connect(p.DIRECT))
         self._closed = False
         self._tmp: tempfile.TemporaryDirectory | None = None
         self.renderer = renderer
@@ -145,18 +199,18 @@ class Simulator:
             self._load_egl()
 
     def _setup_world(self) -> None:
-        p.setGravity(0, 0, GRAVITY, physicsClientId=self.cid)
-        p.setPhysicsEngineParameter(fixedTimeStep=self.physics.timestep_s,
+        self.pb.setGravity(0, 0, GRAVITY)
+        self.pb.setPhysicsEngineParameter(fixedTimeStep=self.physics.timestep_s,
                                     numSolverIterations=self.physics.solver_iterations,
-                                    deterministicOverlappingPairs=1, physicsClientId=self.cid)
-        self.body_of: dict[int, int] = {}  # instance id -> body id
-        self.iid_of: dict[int, int] = {}  # body id -> instance id
-        self.shape_of: dict[int, int] = {}  # instance id -> collision shape id
+                                    deterministicOverlappingPairs=1)
+        self._body_of: dict[int, int] = {}  # instance id -> body id
+        self._iid_of: dict[int, int] = {}  # body id -> instance id
+        self._shape_of: dict[int, int] = {}  # instance id -> collision shape id
         self.static_bodies: list[int] = []
 
     def reset(self) -> None:
         """Empty the world (``resetSimulation``) so a scene can be rebuilt from scratch in this client."""
-        p.resetSimulation(physicsClientId=self.cid)
+        self.pb.resetSimulation()
         self._setup_world()
 
     def _load_egl(self) -> None:
@@ -165,7 +219,7 @@ class Simulator:
         loader = pkgutil.get_loader("eglRenderer")
         plugin = -1
         if loader is not None:
-            plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=self.cid)
+            plugin = self.pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin")
         if plugin < 0:
             self.close()
             raise ConfigError("the EGL renderer plugin could not be loaded on this machine", field="renderer",
@@ -176,8 +230,8 @@ class Simulator:
     def close(self) -> None:
         if not self._closed:
             if self._egl is not None:
-                p.unloadPlugin(self._egl, physicsClientId=self.cid)
-            p.disconnect(physicsClientId=self.cid)
+                self.pb.unloadPlugin(self._egl)
+            self.pb.disconnect()
             self._closed = True
         if self._tmp is not None:
             self._tmp.cleanup()
@@ -193,21 +247,20 @@ class Simulator:
     def build(self, spec: SceneSpec, *, visuals: bool = True, texture_px: int = 128,
               poses: dict[int, np.ndarray] | None = None) -> None:
         """Floor, support and parcels; ``poses`` (instance id -> 4x4) overrides the drop poses."""
-        c = self.cid
         self.floor_z = spec.support.floor_z
-        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[FLOOR_HALF_M, FLOOR_HALF_M, 0.001],
-                                  rgbaColor=[*FLOOR_RGB, 1], visualFramePosition=[0, 0, -0.001],
-                                  physicsClientId=c) if visuals else -1
+        plane = self.pb.createCollisionShape(p.GEOM_PLANE)
+        vis = self.pb.createVisualShape(p.GEOM_BOX, halfExtents=[FLOOR_HALF_M, FLOOR_HALF_M, 0.001],
+                                        rgbaColor=[*FLOOR_RGB, 1], visualFramePosition=[0, 0, -0.001]
+                                        ) if visuals else -1
         self.ground_z = ground_z(spec)
-        floor = p.createMultiBody(0, plane, vis, basePosition=[0, 0, self.ground_z], physicsClientId=c)
+        floor = self.pb.createMultiBody(0, plane, vis, basePosition=[0, 0, self.ground_z])
         self.static_bodies.append(floor)
         for b in spec.support.boxes:
-            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(b.half_extents), physicsClientId=c)
-            v = p.createVisualShape(p.GEOM_BOX, halfExtents=list(b.half_extents), rgbaColor=[*b.rgb, 1],
-                                    physicsClientId=c) if visuals else -1
-            body = p.createMultiBody(0, col, v, basePosition=list(b.centre), physicsClientId=c)
-            p.changeDynamics(body, -1, lateralFriction=0.6, physicsClientId=c)
+            col = self.pb.createCollisionShape(p.GEOM_BOX, halfExtents=list(b.half_extents))
+            v = self.pb.createVisualShape(p.GEOM_BOX, halfExtents=list(b.half_extents),
+                                          rgbaColor=[*b.rgb, 1]) if visuals else -1
+            body = self.pb.createMultiBody(0, col, v, basePosition=list(b.centre))
+            self.pb.changeDynamics(body, -1, lateralFriction=self.physics.support_friction)
             self.static_bodies.append(body)
         dropped = []
         for ps in spec.parcels:
@@ -224,69 +277,68 @@ class Simulator:
             while done < self.physics.drop_interval_steps:
                 self.step(10)
                 done += 10
-                v, _ = p.getBaseVelocity(body, physicsClientId=c)
+                v, _ = self.pb.getBaseVelocity(body)
                 if done >= 30 and float(np.linalg.norm(v)) < 0.05:
                     break
 
     def drop_parcel(self, ps: ParcelSpec, *, visuals: bool = True, texture_px: int = 128) -> int:
         """Release a parcel ``ps.drop_gap_m`` above the highest parcel under its footprint (or the support)."""
         body = self.add_parcel(ps, visuals=visuals, texture_px=texture_px)
-        lo, hi = p.getAABB(body, physicsClientId=self.cid)
+        lo, hi = self.pb.getAABB(body)
         x, y = ps.position[0], ps.position[1]
         base = self.floor_z
-        for other in self.iid_of:
+        for other in self._iid_of:
             if other == body:
                 continue
-            olo, ohi = p.getAABB(other, physicsClientId=self.cid)
+            olo, ohi = self.pb.getAABB(other)
             if olo[0] < hi[0] and lo[0] < ohi[0] and olo[1] < hi[1] and lo[1] < ohi[1]:
                 base = max(base, ohi[2])
         half_z = (hi[2] - lo[2]) / 2
-        p.resetBasePositionAndOrientation(body, [x, y, base + ps.drop_gap_m + half_z], list(ps.quaternion_xyzw),
-                                          physicsClientId=self.cid)
+        self.pb.resetBasePositionAndOrientation(body, [x, y, base + ps.drop_gap_m + half_z], list(ps.quaternion_xyzw))
         return body
 
     def add_parcel(self, ps: ParcelSpec, *, visuals: bool = True, texture_px: int = 128,
                    pose: np.ndarray | None = None) -> int:
-        c = self.cid
         geo = assets.geometry(ps.shape)
         if ps.shape.kind == "box":
-            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=(geo.size_m / 2).tolist(), physicsClientId=c)
+            col = self.pb.createCollisionShape(p.GEOM_BOX, halfExtents=(geo.size_m / 2).tolist())
         else:
             # A convex hull of the pillow mesh: bullet's mesh collision for dynamic bodies is convex.
-            col = p.createCollisionShape(p.GEOM_MESH, vertices=geo.collision_vertices().tolist(), physicsClientId=c)
+            col = self.pb.createCollisionShape(p.GEOM_MESH, vertices=geo.collision_vertices().tolist())
         vis = -1
         if visuals and self._egl is not None:
             # The EGL plugin draws no mesh given as vertices ("issue extracting mesh from COLLADA/STL
             # file", pybullet 3.2.7): the parcel would be invisible. It loads the same mesh from a file.
-            vis = p.createVisualShape(p.GEOM_MESH, fileName=self._write_obj(ps.instance_id, geo.mesh),
-                                      physicsClientId=c)
+            vis = self.pb.createVisualShape(p.GEOM_MESH, fileName=self._write_obj(ps.instance_id, geo.mesh))
         elif visuals:
             m = geo.mesh
-            vis = p.createVisualShape(p.GEOM_MESH, vertices=m.vertices.tolist(), indices=m.faces.ravel().tolist(),
-                                      uvs=m.uvs.tolist(), normals=m.normals.tolist(), physicsClientId=c)
+            vis = self.pb.createVisualShape(p.GEOM_MESH, vertices=m.vertices.tolist(),
+                                            indices=m.faces.ravel().tolist(), uvs=m.uvs.tolist(),
+                                            normals=m.normals.tolist())
         if pose is None:
             pos, orn = list(ps.position), list(ps.quaternion_xyzw)
         else:
             pos, orn = _pose_to_pq(pose)
-        body = p.createMultiBody(ps.mass_kg, col, vis, basePosition=pos, baseOrientation=orn, physicsClientId=c)
-        p.changeDynamics(body, -1, lateralFriction=ps.friction, restitution=ps.restitution,
-                         spinningFriction=0.002, rollingFriction=0.0005, linearDamping=0.04, angularDamping=0.04,
-                         physicsClientId=c)
+        body = self.pb.createMultiBody(ps.mass_kg, col, vis, basePosition=pos, baseOrientation=orn)
+        ph = self.physics
+        self.pb.changeDynamics(body, -1, lateralFriction=ps.friction, restitution=ps.restitution,
+                               spinningFriction=ph.spinning_friction, rollingFriction=ph.rolling_friction,
+                               linearDamping=ph.linear_damping, angularDamping=ph.angular_damping)
         if visuals:
             label_tiles = (4,) if ps.shape.kind == "box" else (0,)
             atlas = assets.make_texture(ps.texture, geo.mesh.atlas_tiles, texture_px, label_tiles=label_tiles)
-            tid = p.loadTexture(self._write_texture(ps.instance_id, atlas), physicsClientId=c)
-            p.changeVisualShape(body, -1, textureUniqueId=tid, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
-        self.body_of[ps.instance_id] = body
-        self.iid_of[body] = ps.instance_id
-        self.shape_of[ps.instance_id] = col
+            tid = self.pb.loadTexture(self._write_texture(ps.instance_id, atlas))
+            self.pb.changeVisualShape(body, -1, textureUniqueId=tid, rgbaColor=[1, 1, 1, 1])
+        self._body_of[ps.instance_id] = body
+        self._iid_of[body] = ps.instance_id
+        self._shape_of[ps.instance_id] = col
         return body
 
     def remove_parcel(self, iid: int) -> None:
-        body = self.body_of.pop(iid)
-        del self.iid_of[body]
-        del self.shape_of[iid]
-        p.removeBody(body, physicsClientId=self.cid)
+        body = self._body_of.pop(iid)
+        del self._iid_of[body]
+        del self._shape_of[iid]
+        self.pb.removeBody(body)
 
     def _write_texture(self, iid: int, rgb: np.ndarray) -> str:
         # PyBullet loads textures only from files; each client gets its own temporary folder.
@@ -309,10 +361,50 @@ class Simulator:
             fh.write("\n".join(lines) + "\n")
         return path
 
+    # ------------------------------------------------------------------ parcels, for the pick trials --
+    def parcel_ids(self) -> list[int]:
+        """Instance ids of the parcels in the world, ascending."""
+        return sorted(self._body_of)
+
+    def base_states(self) -> dict[int, tuple[tuple[float, ...], tuple[float, ...]]]:
+        """instance id -> (position, quaternion xyzw) exactly as PyBullet reports them, ascending ids."""
+        return {iid: self.pb.getBasePositionAndOrientation(b) for iid, b in sorted(self._body_of.items())}
+
+    def set_base_state(self, iid: int, pos, orn) -> None:
+        """Put parcel ``iid`` at (position, quaternion) with zero velocity."""
+        body = self._body_of[iid]
+        self.pb.resetBasePositionAndOrientation(body, pos, orn)
+        self.pb.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def velocity(self, iid: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(linear, angular) velocity of parcel ``iid``."""
+        return self.pb.getBaseVelocity(self._body_of[iid])
+
+    def shape_within(self, iid: int, shape_of: int, pos, orn, distance: float) -> bool:
+        """Whether parcel ``iid`` comes within ``distance`` of parcel ``shape_of``'s collision shape
+        placed at (``pos``, ``orn``) (``getClosestPoints`` against a shape at a pose; ``shape_of``'s own
+        body is not involved)."""
+        return bool(self.pb.getClosestPoints(bodyA=self._body_of[iid], bodyB=-1, distance=distance,
+                                             collisionShapeB=self._shape_of[shape_of], collisionShapePositionB=pos,
+                                             collisionShapeOrientationB=orn))
+
+    def attach_suction(self, iid: int, pos, orn) -> int:
+        """A fixed constraint between parcel ``iid`` and the world at (``pos``, ``orn``): the suction cup.
+        Returns its id for :meth:`move_suction` and :meth:`release_suction`."""
+        return self.pb.createConstraint(self._body_of[iid], -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
+                                        childFrameOrientation=orn)
+
+    def move_suction(self, constraint: int, pivot, orn, max_force_n: float) -> None:
+        self.pb.changeConstraint(constraint, jointChildPivot=pivot, jointChildFrameOrientation=orn,
+                                 maxForce=max_force_n)
+
+    def release_suction(self, constraint: int) -> None:
+        self.pb.removeConstraint(constraint)
+
     # -------------------------------------------------------------------------------- physics ---
     def step(self, n: int) -> None:
         for _ in range(n):
-            p.stepSimulation(physicsClientId=self.cid)
+            self.pb.stepSimulation()
 
     def settle(self) -> SettleResult:
         """Step until every parcel is at rest for ``rest_checks`` checks in a row, or the step cap."""
@@ -329,16 +421,16 @@ class Simulator:
 
     def max_speeds(self) -> tuple[float, float]:
         lin = ang = 0.0
-        for body in self.iid_of:
-            v, w = p.getBaseVelocity(body, physicsClientId=self.cid)
+        for body in self._iid_of:
+            v, w = self.pb.getBaseVelocity(body)
             lin, ang = max(lin, float(np.linalg.norm(v))), max(ang, float(np.linalg.norm(w)))
         return lin, ang
 
     def poses(self) -> dict[int, np.ndarray]:
         """instance id -> 4x4 T_world_parcel."""
         out = {}
-        for iid, body in self.body_of.items():
-            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+        for iid, body in self._body_of.items():
+            pos, orn = self.pb.getBasePositionAndOrientation(body)
             out[iid] = pq_to_pose(pos, orn)
         return out
 
@@ -359,7 +451,7 @@ class Simulator:
             if not (x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m) or z < sup.floor_z - m:
                 reasons.append(f"out of workspace (parcel {iid})")
                 break
-        deepest = min((c[8] for c in p.getContactPoints(physicsClientId=self.cid)), default=0.0)
+        deepest = min((c[8] for c in self.pb.getContactPoints()), default=0.0)
         if deepest < -ph.penetration_tol_m:
             reasons.append(f"interpenetrating ({-deepest * 1000:.1f} mm)")
         if not settle.at_rest:
@@ -373,14 +465,14 @@ class Simulator:
         normal (from B towards A) points upwards (z > ``min_normal_z``). The floor, bin and pallet
         count as id 0.
         """
-        out: dict[int, set[int]] = {iid: set() for iid in self.body_of}
-        for cp in p.getContactPoints(physicsClientId=self.cid):
+        out: dict[int, set[int]] = {iid: set() for iid in self._body_of}
+        for cp in self.pb.getContactPoints():
             a, b, normal_on_b, force = cp[1], cp[2], cp[7], cp[9]
             if force < min_force_n:
                 continue
             for top, bottom, nz in ((a, b, normal_on_b[2]), (b, a, -normal_on_b[2])):
-                if top in self.iid_of and nz > min_normal_z:
-                    out[self.iid_of[top]].add(self.iid_of.get(bottom, 0))
+                if top in self._iid_of and nz > min_normal_z:
+                    out[self._iid_of[top]].add(self._iid_of.get(bottom, 0))
         return {iid: tuple(sorted(s)) for iid, s in out.items()}
 
     # ------------------------------------------------------------------------------- rendering --
@@ -389,10 +481,10 @@ class Simulator:
         floor's, and where the image's corner rays meet the floor (at most ``far_m`` away)."""
         pts = []
         floor = self.static_bodies[0] if self.static_bodies else None
-        for body in [*self.static_bodies, *self.iid_of]:
+        for body in [*self.static_bodies, *self._iid_of]:
             if body == floor:
                 continue
-            lo, hi = p.getAABB(body, physicsClientId=self.cid)
+            lo, hi = self.pb.getAABB(body)
             pts.extend([(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         T = np.asarray(cam.T_world_cam)
         Kinv = np.linalg.inv(np.asarray(cam.K))
@@ -415,8 +507,8 @@ class Simulator:
                       lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular)
         renderer = p.ER_BULLET_HARDWARE_OPENGL if self._egl is not None else p.ER_TINY_RENDERER
         flags = p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else p.ER_NO_SEGMENTATION_MASK
-        w, h, rgba, zbuf, seg = p.getCameraImage(cam.width, cam.height, view, proj, renderer=renderer,
-                                                 flags=flags, physicsClientId=self.cid, **kw)
+        w, h, rgba, zbuf, seg = self.pb.getCameraImage(cam.width, cam.height, view, proj, renderer=renderer,
+                                                 flags=flags, **kw)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
         d = np.asarray(zbuf, dtype=np.float64).reshape(h, w)
         n, f = cam.near_m, cam.far_m
@@ -424,8 +516,8 @@ class Simulator:
         depth[d >= 1.0 - 1e-7] = 0.0  # nothing hit within the far plane: no reading
         if segmentation:
             obj, link = decode_segmentation(np.asarray(seg).reshape(h, w))
-            lut = np.zeros(max([*self.iid_of, *self.static_bodies, 0]) + 1, np.uint16)
-            for body, iid in self.iid_of.items():
+            lut = np.zeros(max([*self._iid_of, *self.static_bodies, 0]) + 1, np.uint16)
+            for body, iid in self._iid_of.items():
                 lut[body] = iid
             inst = np.where(obj >= 0, lut[np.clip(obj, 0, len(lut) - 1)], 0).astype(np.uint16)
         else:

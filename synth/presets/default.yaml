@@ -42,6 +42,11 @@ physics:
   penetration_tol_m: 0.006
   workspace_margin_m: 0.05
   max_attempts: 12
+  support_friction: 0.6
+  spinning_friction: 0.002
+  rolling_friction: 0.0005
+  linear_damping: 0.04
+  angular_damping: 0.04
 sensor:
   enabled: true
   axial_a_m: 0.0012
