@@ -19,13 +19,14 @@ from typing import Any
 import yaml
 
 from parceldata import records
+from parceldata.camera import CAMERA_MODELS
 from parceldata.errors import ConfigError
+from parceldata.labels import PickRule
 from parceldata.schema import CATEGORIES
 
 PRESET_DIR = Path(__file__).with_name("presets")
 PRESETS: tuple[str, ...] = ("default", "dim", "bright", "occlusion50", "tilt45", "tiny")
 LAYOUTS: tuple[str, ...] = ("bin", "pile", "pallet")
-CAMERA_MODELS: tuple[str, ...] = ("kinect_v1", "kinect_v2", "realsense_d435")
 LIGHT_LEVELS: tuple[str, ...] = ("dim", "normal", "bright")
 
 Range = tuple[float, float]
@@ -95,6 +96,13 @@ class PhysicsConfig:
     penetration_tol_m: float = 0.006  # deeper contacts than this: interpenetrating
     workspace_margin_m: float = 0.05  # a parcel centre this far outside the support: out of workspace
     max_attempts: int = 12  # deterministic resamples before giving up
+    # Contact and damping (PyBullet changeDynamics); a parcel's lateral friction and restitution are
+    # per material (synth/spec.py).
+    support_friction: float = 0.6  # lateral friction of the bin, the pallet and the platform
+    spinning_friction: float = 0.002  # parcels' torsional friction about the contact normal
+    rolling_friction: float = 0.0005  # parcels' rolling friction
+    linear_damping: float = 0.04  # parcels' velocity damping
+    angular_damping: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -120,16 +128,6 @@ class SensorConfig:
     min_range_m: float = 0.4
     max_range_m: float = 4.5
     rgb_noise_std: float = 2.0  # 8-bit levels at the reference lumens; grows as 1/sqrt(lumens)
-
-
-@dataclass(frozen=True)
-class LabelsConfig:
-    """The pickable rule (parceldata.labels.PickRule)."""
-
-    cup_diameter_m: float = 0.03
-    min_occlusion_degree: float = 0.5
-    max_face_tilt_deg: float = 60.0
-    picking_rect_scale: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -168,7 +166,7 @@ class GeneratorConfig:
     layout: LayoutConfig = field(default_factory=LayoutConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
-    labels: LabelsConfig = field(default_factory=LabelsConfig)
+    labels: PickRule = field(default_factory=PickRule)  # the pickable rule, shared with the importers
     pick: PickConfig = field(default_factory=PickConfig)
     occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     splits: dict[str, float] = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
@@ -326,6 +324,8 @@ def _check(cfg: GeneratorConfig, source: str) -> None:
          "flying_pixel_prob + edge_dropout_prob must not exceed 1")
     need(0 < cfg.sensor.min_range_m < cfg.sensor.max_range_m, "sensor.min_range_m",
          "must be positive and below max_range_m")
+    for key in ("support_friction", "spinning_friction", "rolling_friction", "linear_damping", "angular_damping"):
+        need(getattr(cfg.physics, key) >= 0, f"physics.{key}", "must not be negative")
     need(cfg.labels.cup_diameter_m > 0, "labels.cup_diameter_m", "must be positive")
     need(0 < cfg.labels.picking_rect_scale <= 1, "labels.picking_rect_scale", "must lie in (0, 1]")
     need(0 <= cfg.labels.min_occlusion_degree <= 1, "labels.min_occlusion_degree", "must lie in [0, 1]")
