@@ -104,7 +104,7 @@ def opengl_matrices(cam: CameraSpec, *, renderer: str = "tiny") -> tuple[list[fl
     ``ER_TINY_RENDERER`` samples its pixel (r, c) at the viewport point that a plain OpenGL
     projection puts at (u, v) = (c - 1/2, r + 1/2) (measured: with the principal point shifted by
     (-1/2, +1/2) here, the rendered mask of a box equals its exactly projected triangles,
-    tests/test_synth_sim.py). The shift makes pixel (r, c) show the ray through (u, v) = (c, r),
+    tests/synth/test_synth_sim.py). The shift makes pixel (r, c) show the ray through (u, v) = (c, r),
     the convention of ``parceldata.camera``. Hardware OpenGL (``renderer="egl"``) samples at pixel
     centres, so it needs no shift (measured the same way: with the shift, 4 % of a box's pixels
     were off).

@@ -2,29 +2,22 @@
 
 from __future__ import annotations
 
-import os
 import shutil
-from pathlib import Path
 
 import pytest
-from test_generate_runner import FakeCfg, gen, spec, tree_bytes
+from parceldata.synth.testing import FakeCfg, gen, spec, tree_bytes
 
 from parceldata import io
 from parceldata.errors import ConfigError
 
 ray = pytest.importorskip("ray")
 
-TESTS = str(Path(__file__).resolve().parent)
-
-
 @pytest.fixture(scope="module")
 def local_ray():
     if ray.is_initialized():
         ray.shutdown()
-    # The fake scene function lives in this tests folder; Ray's workers need it on their path.
-    path = os.pathsep.join(p for p in (TESTS, os.environ.get("PYTHONPATH", "")) if p)
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR",
-             runtime_env={"env_vars": {"PYTHONPATH": path}})
+    # The fake scene function is in the installed package (parceldata.synth.testing).
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
     yield ray
     ray.shutdown()
 

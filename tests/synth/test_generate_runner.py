@@ -1,6 +1,6 @@
 """The generation runner: seeds and splits, determinism across workers, resume, refusals, manifest.
 
-These tests drive the runner with an analytic scene function (``parceldata.testing.make_toy_scene``,
+These tests drive the runner with an analytic scene function (``parceldata.synth.testing.fake_scene``:
 exact ray casting, no PyBullet), so they are fast and independent of the simulator; the tests in
 ``test_generate_cli.py`` run the real generator end to end.
 """
@@ -15,83 +15,20 @@ import subprocess
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 from parceldata.synth import folder, runner
 from parceldata.synth.seeds import SPLIT_CODES, assign_splits, check_fractions, scene_seed, split_of_seed
+from parceldata.synth.testing import FAKE, FRACTIONS, FakeCfg, gen, spec, tree_bytes
 
 from parceldata import io, testing
 from parceldata.errors import ConfigError, ParcelDataError
-from parceldata.schema import SPLITS, SimInfo
+from parceldata.schema import SPLITS
 from parceldata.validate import validate_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
-FRACTIONS = {"train": 0.6, "val": 0.2, "test": 0.2}
-
-
-# ---------------------------------------------------------------------- the fake generator ---
-
-@dataclass(frozen=True)
-class FakeCfg:
-    n_boxes: int = 3
-    size: tuple[int, int] = (160, 120)
-    fail_on: int = -1  # index whose scene raises ConfigError
-    crash_on: int = -1  # index whose worker dies hard
-
-
-@dataclass(frozen=True)
-class FakeGenerated:
-    scene: object
-    arrays: io.SceneArrays
-    resamples: int
-
-
-def fake_scene(cfg, *, scene_id: str, split: str, seed: int) -> FakeGenerated:
-    """A pure function of (cfg, seed), like parceldata.synth.scene.generate_scene; resamples = seed % 3."""
-    delay = float(os.environ.get("PARCELDATA_FAKE_DELAY", "0"))
-    if delay:
-        time.sleep(delay)
-    if hasattr(cfg, "image"):  # a real GeneratorConfig, when driven through the CLI
-        size, n = (cfg.image.width, cfg.image.height), cfg.parcels.count[0]
-        fail_on = crash_on = -1
-    else:
-        size, n, fail_on, crash_on = cfg.size, cfg.n_boxes, cfg.fail_on, cfg.crash_on
-    if int(scene_id) == fail_on:
-        raise ConfigError("planted failure", field="fake.fail_on")
-    if int(scene_id) == crash_on:
-        os._exit(3)
-    scene, arrays = testing.make_toy_scene(scene_id, np.random.default_rng(seed), size=size, n_boxes=n,
-                                           split=split, seed=seed)
-    # make_toy_scene may list a hidden (unlabelled) box as support; keep the ids that exist.
-    ids = {p.instance_id for p in scene.parcels}
-    parcels = tuple(dataclasses.replace(p, support=tuple(i for i in p.support if i == 0 or i in ids) or (0,))
-                    for p in scene.parcels)
-    r = seed % 3
-    scene = dataclasses.replace(scene, parcels=parcels, sim=SimInfo(attempts=1 + r, settle_steps=100))
-    return FakeGenerated(scene, arrays, r)
-
-
-FAKE = f"{fake_scene.__module__}:fake_scene"
-
-
-def spec(cfg: FakeCfg | None = None, seed: int = 5, **config) -> runner.RunSpec:
-    cfg = cfg or FakeCfg()
-    return runner.RunSpec(cfg=cfg, config={"n_boxes": cfg.n_boxes, **config}, base_seed=seed,
-                          split_fractions=FRACTIONS, name="fake")
-
-
-def gen(out: Path, n: int, sp: runner.RunSpec | None = None, **kw) -> runner.RunResult:
-    kw.setdefault("workers", 1)
-    return runner.generate_dataset(out, sp or spec(), n, scene_fn=FAKE, progress=False, log=lambda m: None, **kw)
-
-
-def tree_bytes(root: Path) -> dict[str, bytes]:
-    """Every file under ``root`` (hidden ones included) -> its bytes."""
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+ROOT = Path(__file__).resolve().parents[2]  # the repository
 
 
 @pytest.fixture(scope="module")
@@ -221,7 +158,7 @@ def kill_and_resume(tmp_path: Path, n: int, kill_after: int, extra: list[str], d
            "--preset", "tiny", "--workers", "2", *extra]
     if not Path(cmd[0]).exists():
         cmd[:1] = [sys.executable, "-m", "parceldata"]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), str(ROOT)])}
+    env = dict(os.environ)  # the fake scene function is in the installed package
     ref, out = tmp_path / "ref", tmp_path / "killed"
     done = subprocess.run(cmd + ["--out", str(ref)], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
@@ -331,7 +268,7 @@ def test_a_worker_that_dies_is_reported(tmp_path):
 _PEAK_RSS = """
 import resource, sys
 from pathlib import Path
-from test_generate_runner import FAKE, FRACTIONS, FakeCfg
+from parceldata.synth.testing import FAKE, FRACTIONS, FakeCfg
 from parceldata.synth.runner import RunSpec, generate_dataset
 
 if __name__ == "__main__":
@@ -348,7 +285,7 @@ def test_the_parent_does_not_grow_with_the_number_of_scenes(tmp_path):
     """Peak memory of the runner's process for 150 vs 3000 scenes (workers are fresh per shard)."""
     script = tmp_path / "peak.py"
     script.write_text(_PEAK_RSS)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), str(ROOT)])}
+    env = dict(os.environ)  # the fake scene function is in the installed package
     peaks = {}
     for n in (150, 3000):
         r = subprocess.run([sys.executable, str(script), str(n), str(tmp_path / f"n{n}")], env=env,

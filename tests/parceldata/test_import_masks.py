@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from labelling_fixtures import K_JSON, PARCELS, capture, write_masks
 
 from parceldata import camera, io, masks
 from parceldata.cli import main
+from parceldata.testing_captures import K_JSON, PARCELS, capture, write_masks
 from parceldata.validate import validate_dataset
 
 

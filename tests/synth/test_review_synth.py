@@ -6,46 +6,11 @@ import numpy as np
 import pytest
 from parceldata.synth import assets
 from parceldata.synth.config import load_config
-from parceldata.synth.labelling import rasterize_triangles
 from parceldata.synth.sim import Simulator
+from parceldata.synth.testing import box_parcel as _box
+from parceldata.synth.testing import camera_scene as _scene
 
-# The same small scene builders as the simulator tests use (tests/ is on sys.path under pytest).
-from test_synth_sim import _box, _scene
-
-from parceldata import camera as cam
 from parceldata.errors import ConfigError
-
-
-def _egl_simulator(physics) -> Simulator:
-    try:
-        return Simulator(physics, renderer="egl")
-    except ConfigError:
-        pytest.skip("the EGL renderer plugin does not load on this machine")
-
-
-@pytest.mark.parametrize("tilt", [0.0, 30.0])
-def test_egl_render_shows_parcels_and_agrees_with_exact_projection(tilt):
-    """renderer: egl drew no parcel at all (the EGL plugin ignores meshes given as vertices), and
-    the tiny renderer's half-pixel shift misaligned its pixels; now its mask equals the exact
-    projection, as the tiny renderer's does."""
-    q = (0.0, 0.0, np.sin(0.3), np.cos(0.3))
-    spec = _scene([_box(7, (0.3, 0.2, 0.1), (0.02, -0.03, 0.05), q)], tilt=tilt)
-    with _egl_simulator(load_config("tiny").physics) as sim:
-        sim.build(spec, texture_px=32)
-        r = sim.render(spec.camera, spec.light)
-        T = sim.poses()[7]
-    K = np.asarray(spec.camera.K)
-    T_cp = cam.invert(np.asarray(spec.camera.T_world_cam)) @ T
-    g = assets.geometry(spec.parcels[0].shape)
-    uv = cam.project(cam.transform(T_cp, g.all_triangles().reshape(-1, 3)), K).reshape(-1, 3, 2)
-    proj = rasterize_triangles(uv, 120, 160)
-    vis = r.instances == 7
-    assert vis.sum() > 1000
-    iou = (vis & proj).sum() / (vis | proj).sum()
-    assert iou > 0.995, iou
-    top = cam.transform(T_cp, np.array([[0, 0, 0.05]]))[0]
-    u, v = cam.project(top[None], K)[0]
-    assert r.depth_m[int(round(v)), int(round(u))] == pytest.approx(top[2], abs=0.002)
 
 
 @pytest.mark.parametrize("kind", ["folder", "not_utf8"])

@@ -70,7 +70,8 @@ def test_pick_labels_on_a_stack():
     import sys
 
     sys.path.insert(0, "tests")
-    from test_synth_sim import _box, _scene
+    from parceldata.synth.testing import box_parcel as _box
+    from parceldata.synth.testing import camera_scene as _scene
 
     spec = _scene([_box(1, (0.2, 0.2, 0.1), (-0.11, 0, 0.05)), _box(2, (0.2, 0.2, 0.1), (0.11, 0, 0.05)),
                    _box(3, (0.4, 0.15, 0.08), (0.0, 0.0, 0.145))])
@@ -94,7 +95,8 @@ def test_a_parcel_touching_nobody_is_not_simulated_and_disturbs_nothing():
     import sys
 
     sys.path.insert(0, "tests")
-    from test_synth_sim import _box, _scene
+    from parceldata.synth.testing import box_parcel as _box
+    from parceldata.synth.testing import camera_scene as _scene
 
     spec = _scene([_box(1, (0.2, 0.2, 0.1), (-0.11, 0, 0.05)), _box(2, (0.2, 0.2, 0.1), (0.11, 0, 0.05)),
                    _box(3, (0.4, 0.15, 0.08), (0.0, 0.0, 0.145)), _box(4, (0.1, 0.1, 0.1), (0.5, 0.0, 0.05)),

@@ -7,12 +7,12 @@ import json
 
 import numpy as np
 import pytest
-from labelling_fixtures import K_JSON, PARCELS, capture, poly_mask, write_k, write_labelme
 
 from parceldata import io, masks
 from parceldata.cli import main
 from parceldata.errors import AnnotationError
 from parceldata.importers import labelme
+from parceldata.testing_captures import K_JSON, PARCELS, capture, poly_mask, write_k, write_labelme
 from parceldata.validate import validate_dataset
 
 

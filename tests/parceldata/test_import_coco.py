@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-from labelling_fixtures import PARCELS, H, W, capture, poly_mask
 from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 
@@ -14,6 +13,7 @@ from parceldata import io, masks
 from parceldata.errors import AnnotationError
 from parceldata.exporters import coco as coco_export
 from parceldata.importers import coco
+from parceldata.testing_captures import PARCELS, H, W, capture, poly_mask
 from parceldata.validate import validate_dataset
 
 

@@ -1,4 +1,5 @@
-"""Tiny hand-made fixtures for the labelling tests (importers, exporters, view, stats).
+"""Tiny hand-made captures for the labelling tests (importers, exporters, view, stats), shipped as
+``parceldata.testing_captures`` so that the suite and users' own tests share them.
 
 A 64x48 top-down capture of three parcels on a floor: each parcel's top is a slightly tilted plane
 at a known depth; the depth has sensor noise and holes. Written as Labelme, VOC, COCO or masks.

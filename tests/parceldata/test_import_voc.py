@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from labelling_fixtures import PARCELS, write_k, write_voc
 
 from parceldata import io
 from parceldata.importers import voc
+from parceldata.testing_captures import PARCELS, write_k, write_voc
 from parceldata.validate import validate_dataset
 
 

@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-from labelling_fixtures import write_labelme
 from parceldata.synth.runner import SceneSummary
 
 from parceldata import camera, io
@@ -15,6 +14,7 @@ from parceldata.errors import FormatError
 from parceldata.formats import camerafile, latency, manifest, picklog
 from parceldata.importers import labelme
 from parceldata.schema import CATEGORIES, Grasp
+from parceldata.testing_captures import write_labelme
 
 
 def _write(path, obj):

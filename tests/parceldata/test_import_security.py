@@ -11,12 +11,13 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from labelling_fixtures import capture, write_labelme, write_voc
 
 from parceldata import io
 from parceldata.cli import main
 from parceldata.errors import AnnotationError, ParcelDataError
 from parceldata.importers import coco, labelme, voc
+from parceldata.testing_captures import capture, write_labelme, write_voc
+from parceldata.validate import validate_dataset
 
 
 def _labelme_doc(folder: Path, **changes) -> Path:
@@ -133,11 +134,15 @@ _FUZZ = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCh
                                                                          HealthCheck.too_slow])
 
 
-def _run_importer(fn) -> None:
+def _run_importer(fn, out: Path) -> None:
+    """Run an importer on fuzzed input: it either refuses with a ParcelDataError, or what it wrote is
+    a dataset that `validate` accepts (a wrong import that does not raise fails here)."""
     try:
         fn()
     except ParcelDataError:
-        pass
+        return
+    report = validate_dataset(out)
+    assert report.ok, [str(p) for p in report.problems]
 
 
 @_FUZZ
@@ -146,7 +151,7 @@ def test_fuzz_labelme(doc):
     with tempfile.TemporaryDirectory() as d:
         src = write_labelme(Path(d) / "lm", depth=False)
         (src / "img0.json").write_text(json.dumps(doc))
-        _run_importer(lambda: labelme.import_dir(src, Path(d) / "out"))
+        _run_importer(lambda: labelme.import_dir(src, Path(d) / "out"), Path(d) / "out")
 
 
 _voc_piece = st.sampled_from(["<annotation>", "</annotation>", "<filename>img0.png</filename>", "<object>",
@@ -162,7 +167,7 @@ def test_fuzz_voc(parts, raw):
     with tempfile.TemporaryDirectory() as d:
         src = write_voc(Path(d) / "voc", depth=False)
         (src / "img0.xml").write_bytes("".join(parts).encode() + raw)
-        _run_importer(lambda: voc.import_dir(src, Path(d) / "out"))
+        _run_importer(lambda: voc.import_dir(src, Path(d) / "out"), Path(d) / "out")
 
 
 _seg = (st.lists(st.lists(st.floats(-5, 70, allow_nan=False), max_size=8), max_size=2)
@@ -190,5 +195,5 @@ def test_fuzz_coco(doc):
         io.write_png(img / "a.png", capture()[0])
         f = Path(d) / "c.json"
         f.write_text(json.dumps(doc))
-        _run_importer(lambda: coco.import_file(f, Path(d) / "out", images=img))
+        _run_importer(lambda: coco.import_file(f, Path(d) / "out", images=img), Path(d) / "out")
         shutil.rmtree(Path(d) / "out", ignore_errors=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import yaml
 from parceldata.synth import runner
-from test_generate_runner import FAKE, tree_bytes
+from parceldata.synth.testing import FAKE, tree_bytes
 
 from parceldata import io
 from parceldata.cli import main
@@ -97,16 +97,14 @@ def test_a_custom_scene_function_is_part_of_the_runs_identity(tmp_path):
     import os
     import subprocess
     import sys
-    from pathlib import Path
 
-    here = Path(__file__).parent
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(here), str(here.parent)])}
+    env = dict(os.environ)
     base = [sys.executable, "-m", "parceldata", "generate", "--out", str(tmp_path / "d"), "--scenes", "2",
             "--preset", "tiny"]
-    r = subprocess.run(base + ["--scene-fn", "test_generate_runner:fake_scene"], env=env, capture_output=True,
+    r = subprocess.run(base + ["--scene-fn", "parceldata.synth.testing:fake_scene"], env=env, capture_output=True,
                        text=True)
     assert r.returncode == 0, r.stderr
     config = json.loads((tmp_path / "d" / "dataset.json").read_text())["source"]["config"]
-    assert config["scene_fn"] == "test_generate_runner:fake_scene"
+    assert config["scene_fn"] == "parceldata.synth.testing:fake_scene"
     r = subprocess.run(base, env=env, capture_output=True, text=True)
     assert r.returncode == 1 and "another config" in r.stderr

@@ -8,28 +8,11 @@ from parceldata.synth import assets
 from parceldata.synth.config import load_config
 from parceldata.synth.labelling import rasterize_triangles
 from parceldata.synth.sim import Simulator, decode_segmentation
-from parceldata.synth.spec import CameraSpec, ParcelSpec, SceneSpec, ShapeSpec, SupportSpec, TextureSpec, sample_light
+from parceldata.synth.testing import box_parcel as _box
+from parceldata.synth.testing import camera_scene as _scene
 
 from parceldata import camera as cam
-
-TEX = TextureSpec(seed=1, material="cardboard", base_rgb=(0.7, 0.5, 0.3), tape=False, tape_rgb=(1, 1, 1),
-                  label=True, logo=False, logo_rgb=(1, 0, 0))
-
-
-def _box(iid, size, pos, quat=(0, 0, 0, 1)):
-    return ParcelSpec(instance_id=iid, category="box", shape=ShapeSpec("box", size), texture=TEX, mass_kg=1.0,
-                      friction=0.6, restitution=0.0, position=pos, quaternion_xyzw=quat)
-
-
-def _scene(parcels, width=160, height=120, tilt=0.0):
-    K = cam.intrinsics_from_fov(width, height, 45.0)
-    T = cam.look_at(np.array([0.3 * np.sin(np.radians(tilt)), 0.0, 0.3 * np.cos(np.radians(tilt))]) * 3,
-                    np.zeros(3), up=(1.0, 0.0, 0.0))
-    c = CameraSpec(model="custom", K=tuple(map(tuple, K)), width=width, height=height,
-                   T_world_cam=tuple(map(tuple, T)), tilt_deg=tilt, near_m=0.05, far_m=5.0)
-    support = SupportSpec("platform", (), 0.0, (-1.0, -1.0), (1.0, 1.0), 0.0)
-    light = sample_light(load_config("tiny"), np.random.default_rng(0))
-    return SceneSpec("pile", "default", support, tuple(parcels), c, light, 0.0)
+from parceldata.errors import ConfigError
 
 
 def test_dropped_box_rests_at_the_height_its_size_implies():
@@ -55,13 +38,25 @@ def test_stacked_box_is_supported_by_the_lower_one():
     assert T[2][2, 3] == pytest.approx(0.1 + 0.04, abs=0.002)
 
 
+def _simulator(physics, renderer: str) -> Simulator:
+    if renderer == "tiny":
+        return Simulator(physics)
+    try:
+        return Simulator(physics, renderer=renderer)
+    except ConfigError:
+        pytest.skip(f"the {renderer} renderer plugin does not load on this machine")
+
+
+@pytest.mark.parametrize("renderer", ["tiny", "egl"])
 @pytest.mark.parametrize("tilt", [0.0, 30.0])
-def test_render_agrees_with_exact_projection(tilt):
+def test_render_agrees_with_exact_projection(tilt, renderer):
     """The renderer's pixels of an unoccluded box match the box's projected triangles, and the
-    clean depth at the top face centre equals its distance along the optical axis."""
+    clean depth at the top face centre equals its distance along the optical axis. (Review: egl drew no
+    parcel at all, since the EGL plugin ignores meshes given as vertices, and the tiny renderer's
+    half-pixel shift misaligned its pixels.)"""
     q = (0.0, 0.0, np.sin(0.3), np.cos(0.3))
     spec = _scene([_box(7, (0.3, 0.2, 0.1), (0.02, -0.03, 0.05), q)], tilt=tilt)
-    with Simulator(load_config("tiny").physics) as sim:
+    with _simulator(load_config("tiny").physics, renderer) as sim:
         sim.build(spec, texture_px=32)
         r = sim.render(spec.camera, spec.light)
         T = sim.poses()[7]
@@ -72,6 +67,7 @@ def test_render_agrees_with_exact_projection(tilt):
     proj = rasterize_triangles(uv, 120, 160)
     vis = r.instances == 7
     assert r.instances.dtype == np.uint16 and set(np.unique(r.instances)) == {0, 7}
+    assert vis.sum() > 1000
     iou = (vis & proj).sum() / (vis | proj).sum()
     assert iou > 0.995, iou
     top = cam.transform(T_cp, np.array([[0, 0, 0.05]]))[0]

@@ -18,7 +18,7 @@ from pycocotools.cocoeval import COCOeval
 
 from parceldata.cli import main
 
-FIXTURE = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "coco_val2014_100"
+FIXTURE = Path(__file__).resolve().parents[2].parent / "shared" / "fixtures" / "coco_val2014_100"
 needs_fixture = pytest.mark.skipif(
     not (FIXTURE / "instances_val2014_100.json").is_file(),
     reason=f"COCO fixture not found at {FIXTURE} (CI keeps ../shared beside the clone)",
