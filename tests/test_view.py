@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -19,12 +20,21 @@ ENTITIES = ["/world", "/world/camera", "/world/camera/image", "/world/camera/ima
             "/world/gt/grasps", "/world/gt/parcels"]
 
 
+def _rerun_cmd() -> list[str] | None:
+    if RERUN.exists():
+        return [str(RERUN)]
+    if importlib.util.find_spec("rerun_cli") is not None:  # the CLI's wheel, when its script is elsewhere
+        return [sys.executable, "-m", "rerun_cli"]
+    exe = shutil.which("rerun")
+    return None if exe is None else [exe]
+
+
 def _rerun(*args):
-    exe = str(RERUN) if RERUN.exists() else shutil.which("rerun")
-    if exe is None:
+    cmd = _rerun_cmd()
+    if cmd is None:
         pytest.skip("the rerun CLI is not installed")
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    return subprocess.run([exe, *args], capture_output=True, text=True, env=env, timeout=120)
+    return subprocess.run([*cmd, *args], capture_output=True, text=True, env=env, timeout=120)
 
 
 def test_view_rrd_verifies_and_has_entities(toy_dataset, tmp_path, capsys):
