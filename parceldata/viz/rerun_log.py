@@ -63,6 +63,8 @@ MISSED_COLOR = (255, 230, 0)
 PICKABLE_COLOR = (40, 255, 120)
 # Line widths in UI points (negative radii in rerun): pickable parcels get a thick outline.
 THIN, THICK = -0.75, -2.5
+# Pixel value 0 of an instance map is "no parcel": drawn transparent (rerun would pick a colour).
+_TRANSPARENT_BACKGROUND = (0, "background", (0, 0, 0, 0))
 ROOT = "world"
 IMAGE = f"{ROOT}/camera/image"
 STATUS_MATCHED, STATUS_FALSE_POSITIVE, STATUS_UNSCORED = "matched", "false positive", "not scored"
@@ -171,7 +173,7 @@ def log_scene(rec: Any, scene: Scene, arrays: io.SceneArrays, *, step: int, time
         out.log(f"{ROOT}/points", rr.Points3D(camera.transform(T, pts), colors=colors, radii=0.002))
     if arrays.instances is not None:
         out.log(f"{IMAGE}/instances", rr.AnnotationContext(
-            [rr.AnnotationInfo(id=p.instance_id, label=f"#{p.instance_id} {p.category}",
+            [_TRANSPARENT_BACKGROUND] + [rr.AnnotationInfo(id=p.instance_id, label=f"#{p.instance_id} {p.category}",
                                color=CATEGORY_COLORS[p.category]) for p in scene.parcels]),
                 rr.SegmentationImage(arrays.instances, opacity=0.5))
     if arrays.regions is not None:
@@ -244,7 +246,7 @@ def log_parcels(rec: Any, scene: Scene, parcels: Sequence[Parcel], *, name: str 
             gcls.append(cid)
     if origins:
         out.log(f"{ROOT}/{name}/grasps", rr.Arrows3D(origins=np.array(origins), vectors=np.array(vectors),
-                                                     class_ids=gcls, radii=0.003))
+                                                     class_ids=gcls, radii=0.003, show_labels=False))
     posed = [(p, cid) for p, cid in zip(shown, cids) if p.pose_world is not None and p.size_m is not None]
     if posed:
         out.log(f"{ROOT}/{name}/parcels", _boxes3d([p for p, _ in posed], class_ids=[c for _, c in posed],
@@ -311,7 +313,7 @@ def log_predictions(rec: Any, scene: Scene, predictions: Iterable[dict[str, Any]
     boxes, cids, colors, labels, status, idx = [], [], [], [], [], []
     origins, vectors, gp_uv, gp_colors, err_strips = [], [], [], [], []
     mask_img = np.zeros((h, w), np.uint16)
-    mask_info = []
+    mask_info = [_TRANSPARENT_BACKGROUND]
     for k in sorted(keep, key=lambda k: float(entries[k].get("score", 1.0))):  # best score drawn last
         e, m = entries[k], ms[k]
         cid = int(e["category_id"])
@@ -368,7 +370,7 @@ def log_predictions(rec: Any, scene: Scene, predictions: Iterable[dict[str, Any]
                 keypoint_nme=[math.nan if m is None else _num(m.keypoint_nme) for m in mm],
                 grasp_error_px=[math.nan if m is None else _num(m.grasp_error_px) for m in mm],
                 grasp_angle_deg=[math.nan if m is None else _num(m.grasp_angle_deg) for m in mm]))
-    if mask_info:
+    if len(mask_info) > 1:
         out.log(f"{IMAGE}/{name}/masks", rr.AnnotationContext(mask_info), rr.SegmentationImage(mask_img, opacity=0.4))
     if err_strips:
         out.log(f"{IMAGE}/{name}/keypoint_errors", rr.LineStrips2D(err_strips, colors=(255, 255, 255), radii=-0.75))
@@ -394,6 +396,12 @@ def log_predictions(rec: Any, scene: Scene, predictions: Iterable[dict[str, Any]
     out.close()
 
 
+# The 3-D view keeps the RGB in the camera frustum but not the 2-D labels (they would float there)
+# nor the depth image (rerun would back-project it a second time beside world/points).
+_3D = ["+ $origin/**", "- $origin/camera/image/gt/**", "- $origin/camera/image/pred/**",
+       "- $origin/camera/image/instances", "- $origin/camera/image/regions", "- $origin/camera/image/depth"]
+
+
 def blueprint(*, predictions: bool = False, pred_regions: bool = False) -> Any:
     """RGB with labels, depth and 3-D side by side; instances and regions below.
 
@@ -406,12 +414,12 @@ def blueprint(*, predictions: bool = False, pred_regions: bool = False) -> Any:
         top = [rrb.Spatial2DView(name="RGB + labels", origin=IMAGE, contents=["+ $origin/rgb", "+ $origin/gt/**"]),
                rrb.Spatial2DView(name="RGB + predictions", origin=IMAGE,
                                  contents=["+ $origin/rgb", "+ $origin/pred/**", "- $origin/pred/regions"]),
-               rrb.Spatial3DView(name="3D", origin=ROOT, contents=["+ $origin/**", "- $origin/camera/image/pred/**"])]
+               rrb.Spatial3DView(name="3D", origin=ROOT, contents=_3D)]
         bottom = [rrb.Spatial2DView(name="Depth", origin=IMAGE, contents=["+ $origin/depth"])]
     else:
         top = [rrb.Spatial2DView(name="RGB", origin=IMAGE, contents=["+ $origin/rgb", "+ $origin/gt/**"]),
                rrb.Spatial2DView(name="Depth", origin=IMAGE, contents=["+ $origin/depth"]),
-               rrb.Spatial3DView(name="3D", origin=ROOT)]
+               rrb.Spatial3DView(name="3D", origin=ROOT, contents=_3D)]
         bottom = []
     bottom += [rrb.Spatial2DView(name="Instances", origin=IMAGE, contents=["+ $origin/rgb", "+ $origin/instances"]),
                rrb.Spatial2DView(name="Regions", origin=IMAGE, contents=["+ $origin/rgb", "+ $origin/regions"])]
