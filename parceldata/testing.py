@@ -9,6 +9,7 @@ the validator, the exporters, the datasets and the metrics against it without th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -190,3 +191,55 @@ def make_toy_dataset(root: str | Path, n_scenes: int = 2, seed: int = 0, size: t
     write_manifest_for(root, name=root.name, kind="synth", config=config,
                        splits={k: v for k, v in splits.items() if v})
     return root
+
+
+# ------------------------------------------------------------- predictions with planted errors ---
+
+def results_from_coco(gt: dict) -> list[dict]:
+    """A results file (predictions format) that repeats a COCO export's ground truth at score 0.9."""
+    out = []
+    for a in gt["annotations"]:
+        e = {"image_id": a["image_id"], "category_id": a["category_id"], "score": 0.9, "bbox": list(a["bbox"]),
+             "segmentation": a["segmentation"]}
+        if a["num_keypoints"]:
+            e["keypoints"] = list(a["keypoints"])
+        if a.get("grasp"):
+            e["grasp"] = {k: v for k, v in a["grasp"].items() if k != "euler_deg" and v is not None}
+        out.append(e)
+    return out
+
+
+def planted_predictions(root, *, dx: float = 4.0, kp_du: float = 3.0, tilt_deg: float = 10.0):
+    """Ground-truth predictions of a toy dataset with planted errors, for the viewer tests: one parcel of
+    image 1 missed, one false detection on the empty floor, and one prediction moved by ``dx`` px
+    (box), ``kp_du`` px (keypoints) and tilted by ``tilt_deg`` (grasp normal).
+
+    Returns (results, missed (image id, instance id), the moved ground-truth annotation)."""
+    from parceldata.exporters.coco import build_coco
+
+    ds = io.Dataset(root)
+    gt = build_coco(ds)
+    res = results_from_coco(gt)
+    anns = gt["annotations"]
+    img1 = [k for k, a in enumerate(anns) if a["image_id"] == 1]
+    miss, moved = img1[0], img1[1]
+    a = anns[moved]
+    r = res[moved]
+    r["bbox"] = [a["bbox"][0] + dx, *a["bbox"][1:]]
+    del r["segmentation"]  # matched on the box: the box IoU is the analytic one
+    kp = np.reshape(r["keypoints"], (-1, 3)).astype(float)
+    kp[:, 0] += kp_du
+    r["keypoints"] = kp.reshape(-1).tolist()
+    t = math.radians(tilt_deg)
+    r["grasp"]["normal_cam"] = [0.0, math.sin(t), -math.cos(t)]
+    assert a["grasp"]["normal_cam"] == [0.0, 0.0, -1.0]  # the toy parcels lie flat under the camera
+    scene = ds.scene(ds.scene_ids[0])
+    inst = ds.arrays(scene).instances
+    h, w = inst.shape
+    fp = next([float(x), float(y), 6.0, 6.0] for y in range(0, h - 6, 3) for x in range(0, w - 6, 3)
+              if not inst[y:y + 6, x:x + 6].any() and all(
+                  x + 6 <= b[0] or b[0] + b[2] <= x or y + 6 <= b[1] or b[1] + b[3] <= y
+                  for b in (p.bbox for p in scene.parcels)))
+    res.append({"image_id": 1, "category_id": 1, "score": 0.8, "bbox": fp})
+    del res[miss]
+    return res, (1, anns[miss]["instance_id"]), a

@@ -27,3 +27,29 @@ def toy_copy(toy_dataset, tmp_path):
     dst = tmp_path / "toy"
     shutil.copytree(toy_dataset, dst)
     return dst
+
+
+@pytest.fixture
+def rerun_cli():
+    """Run the rerun CLI (`rerun rrd verify`, `rerun rrd print`): a function of its arguments that returns
+    the CompletedProcess; the test skips where the CLI is not installed. Analytics stay off."""
+    import importlib.util
+    import shutil
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).with_name("rerun")
+    if exe.exists():
+        cmd = [str(exe)]
+    elif importlib.util.find_spec("rerun_cli") is not None:  # the CLI's wheel, when its script is elsewhere
+        cmd = [sys.executable, "-m", "rerun_cli"]
+    elif shutil.which("rerun"):
+        cmd = [shutil.which("rerun")]
+    else:
+        pytest.skip("the rerun CLI is not installed")
+
+    def run(*args):
+        env = {**os.environ, "RERUN_ANALYTICS": "0"}
+        return subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True, env=env, timeout=120)
+
+    return run

@@ -62,7 +62,7 @@ def read_predictions(ds: Any, pred: Path | None, regions: Path | None, image_ids
 
     Uses the strict predictions reader, so a bad file fails with its entry and field named.
     """
-    from parceldata.eval import predictions as reader
+    from parceldata.formats import predictions as reader
     from parceldata.schema import CATEGORIES
 
     sizes = {image_ids[sid]: (s.camera.width, s.camera.height) for sid in ds.scene_ids for s in [ds.scene(sid)]}

@@ -2,55 +2,28 @@
 
 from __future__ import annotations
 
-import importlib.util
-import os
-import shutil
-import subprocess
-import sys
-from pathlib import Path
-
-import pytest
-
 from parceldata.cli import main
 
-RERUN = Path(sys.executable).with_name("rerun")
 ENTITIES = ["/world", "/world/camera", "/world/camera/image", "/world/camera/image/rgb",
             "/world/camera/image/depth", "/world/camera/image/instances", "/world/camera/image/regions",
             "/world/camera/image/gt/boxes", "/world/camera/image/gt/keypoints/1", "/world/points",
             "/world/gt/grasps", "/world/gt/parcels"]
 
 
-def _rerun_cmd() -> list[str] | None:
-    if RERUN.exists():
-        return [str(RERUN)]
-    if importlib.util.find_spec("rerun_cli") is not None:  # the CLI's wheel, when its script is elsewhere
-        return [sys.executable, "-m", "rerun_cli"]
-    exe = shutil.which("rerun")
-    return None if exe is None else [exe]
-
-
-def _rerun(*args):
-    cmd = _rerun_cmd()
-    if cmd is None:
-        pytest.skip("the rerun CLI is not installed")
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    return subprocess.run([*cmd, *args], capture_output=True, text=True, env=env, timeout=120)
-
-
-def test_view_rrd_verifies_and_has_entities(toy_dataset, tmp_path, capsys):
+def test_view_rrd_verifies_and_has_entities(toy_dataset, tmp_path, capsys, rerun_cli):
     rrd = tmp_path / "toy.rrd"
     assert main(["view", str(toy_dataset), "--all", "--rrd", str(rrd)]) == 0
     assert "wrote 3 scenes" in capsys.readouterr().out
-    v = _rerun("rrd", "verify", str(rrd))
+    v = rerun_cli("rrd", "verify", str(rrd))
     assert v.returncode == 0, v.stderr
-    p = _rerun("rrd", "print", str(rrd))
+    p = rerun_cli("rrd", "print", str(rrd))
     assert p.returncode == 0, p.stderr
     for e in ENTITIES:
         assert e in p.stdout, e
     for arch in ("Pinhole", "DepthImage", "SegmentationImage", "AnnotationContext", "Boxes2D", "Points2D",
                  "Points3D", "Arrows3D", "Boxes3D", "Transform3D", "Image"):
         assert arch in p.stdout, arch
-    assert "index_name: scene" in _rerun("rrd", "print", "-vv", str(rrd)).stdout  # the scene timeline
+    assert "index_name: scene" in rerun_cli("rrd", "print", "-vv", str(rrd)).stdout  # the scene timeline
 
 
 def test_view_unknown_scene_and_no_display(toy_dataset, tmp_path, capsys, monkeypatch):
@@ -62,7 +35,7 @@ def test_view_unknown_scene_and_no_display(toy_dataset, tmp_path, capsys, monkey
     assert "--rrd" in capsys.readouterr().err
 
 
-def test_log_predictions_next_to_gt(toy_dataset, tmp_path):
+def test_log_predictions_next_to_gt(toy_dataset, tmp_path, rerun_cli):
     import rerun as rr
 
     from parceldata import io
@@ -82,6 +55,6 @@ def test_log_predictions_next_to_gt(toy_dataset, tmp_path):
     rec.flush()
     rec.disconnect()
     assert isinstance(rr.__version__, str)
-    out = _rerun("rrd", "print", str(tmp_path / "p.rrd")).stdout
+    out = rerun_cli("rrd", "print", str(tmp_path / "p.rrd")).stdout
     for e in ("/world/camera/image/pred/boxes", "/world/camera/image/pred/keypoints/0", "/world/pred/grasps"):
         assert e in out

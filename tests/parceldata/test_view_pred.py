@@ -12,59 +12,14 @@ import json
 import math
 import warnings
 
-import numpy as np
 import pytest
-from test_view import _rerun
 
-from parceldata import io
+from parceldata import io, testing
 from parceldata.cli import main
 from parceldata.exporters.coco import build_coco
 
 IMG = "/world/camera/image"
 DX, KP_DU, TILT_DEG = 4.0, 3.0, 10.0
-
-
-def _as_results(gt):
-    out = []
-    for a in gt["annotations"]:
-        e = {"image_id": a["image_id"], "category_id": a["category_id"], "score": 0.9, "bbox": list(a["bbox"]),
-             "segmentation": a["segmentation"]}
-        if a["num_keypoints"]:
-            e["keypoints"] = list(a["keypoints"])
-        if a.get("grasp"):
-            e["grasp"] = {k: v for k, v in a["grasp"].items() if k != "euler_deg" and v is not None}
-        out.append(e)
-    return out
-
-
-def planted(root):
-    """Results file content plus what was planted: (results, missed (image, instance), moved ann)."""
-    ds = io.Dataset(root)
-    gt = build_coco(ds)
-    res = _as_results(gt)
-    anns = gt["annotations"]
-    img1 = [k for k, a in enumerate(anns) if a["image_id"] == 1]
-    miss, moved = img1[0], img1[1]
-    a = anns[moved]
-    r = res[moved]
-    r["bbox"] = [a["bbox"][0] + DX, *a["bbox"][1:]]
-    del r["segmentation"]  # matched on the box: the box IoU is the analytic one
-    kp = np.reshape(r["keypoints"], (-1, 3)).astype(float)
-    kp[:, 0] += KP_DU
-    r["keypoints"] = kp.reshape(-1).tolist()
-    t = math.radians(TILT_DEG)
-    r["grasp"]["normal_cam"] = [0.0, math.sin(t), -math.cos(t)]
-    assert a["grasp"]["normal_cam"] == [0.0, 0.0, -1.0]  # the toy parcels lie flat under the camera
-    scene = ds.scene(ds.scene_ids[0])
-    inst = ds.arrays(scene).instances
-    h, w = inst.shape
-    fp = next([float(x), float(y), 6.0, 6.0] for y in range(0, h - 6, 3) for x in range(0, w - 6, 3)
-              if not inst[y:y + 6, x:x + 6].any() and all(
-                  x + 6 <= b[0] or b[0] + b[2] <= x or y + 6 <= b[1] or b[1] + b[3] <= y
-                  for b in (p.bbox for p in scene.parcels)))
-    res.append({"image_id": 1, "category_id": 1, "score": 0.8, "bbox": fp})
-    del res[miss]
-    return res, (1, anns[miss]["instance_id"]), a
 
 
 def rrd_columns(path, entity):
@@ -83,7 +38,7 @@ def rrd_columns(path, entity):
 @pytest.fixture(scope="module")
 def pred_rrd(toy_dataset, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("pred")
-    res, missed, moved = planted(toy_dataset)
+    res, missed, moved = testing.planted_predictions(toy_dataset, dx=DX, kp_du=KP_DU, tilt_deg=TILT_DEG)
     (tmp / "pred.json").write_text(json.dumps(res))
     rrd = tmp / "pred.rrd"
     with warnings.catch_warnings(record=True) as w:
@@ -93,11 +48,11 @@ def pred_rrd(toy_dataset, tmp_path_factory):
     return rrd, missed, moved, [x for x in w if "rerun" in str(x.filename) or "parceldata" in str(x.filename)]
 
 
-def test_view_pred_rrd_verifies_and_shows_pred_entities(pred_rrd):
+def test_view_pred_rrd_verifies_and_shows_pred_entities(pred_rrd, rerun_cli):
     rrd, *_ = pred_rrd
-    v = _rerun("rrd", "verify", str(rrd))
+    v = rerun_cli("rrd", "verify", str(rrd))
     assert v.returncode == 0, v.stderr
-    out = _rerun("rrd", "print", str(rrd)).stdout
+    out = rerun_cli("rrd", "print", str(rrd)).stdout
     for e in ("pred/boxes", "pred/missed", "pred/masks", "pred/keypoints/0", "pred/keypoint_errors",
               "pred/grasp_points", "/world/pred/grasps", "/world/pred/missed", "gt/boxes", "gt/pickable"):
         assert e in out, e
@@ -175,8 +130,8 @@ def test_view_pred_bad_file_names_entry_and_field(toy_dataset, tmp_path, capsys)
     assert "unknown image id 99" in capsys.readouterr().err
 
 
-def test_view_pred_on_imported_dataset_without_depth_with_regions(tmp_path, capsys):
-    from labelling_fixtures import write_masks
+def test_view_pred_on_imported_dataset_without_depth_with_regions(tmp_path, capsys, rerun_cli):
+    from parceldata.testing_captures import write_masks
 
     src = write_masks(tmp_path / "cap")
     data = tmp_path / "real"
@@ -185,7 +140,7 @@ def test_view_pred_on_imported_dataset_without_depth_with_regions(tmp_path, caps
     ds = io.Dataset(data)
     scene = ds.scene(ds.scene_ids[0])
     assert ds.arrays(scene).depth is None and all(p.amodal_mask is None for p in scene.parcels)
-    res = _as_results(build_coco(ds))
+    res = testing.results_from_coco(build_coco(ds))
     (tmp_path / "pred.json").write_text(json.dumps(res))
     regions = tmp_path / "regions"
     regions.mkdir()
@@ -197,7 +152,7 @@ def test_view_pred_on_imported_dataset_without_depth_with_regions(tmp_path, caps
                  "--match-iou", "segm", "--rrd", str(rrd)]) == 0
     n = len(res)
     assert f"{n} matched at IoU 0.5 (segm), 0 false detections, 0 missed" in capsys.readouterr().out
-    assert _rerun("rrd", "verify", str(rrd)).returncode == 0
+    assert rerun_cli("rrd", "verify", str(rrd)).returncode == 0
     b = rrd_columns(rrd, f"{IMG}/pred/boxes")
     assert b["status"][0] == ["matched"] * n and b["iou"][0] == pytest.approx([1.0] * n)
     r = rrd_columns(rrd, f"{IMG}/pred/regions")

@@ -67,12 +67,10 @@ def test_view_web_draws_the_scene_in_chromium(tmp_path):
         pytest.skip(f"no Chromium at {CHROMIUM} (Debian: apt-get install chromium; or set PARCELDATA_CHROMIUM)")
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed "
                                    "(pip install -e '.[browser]'; no `playwright install` needed)")
-    from test_view_pred import planted
-
-    from parceldata.testing import make_toy_dataset
+    from parceldata.testing import make_toy_dataset, planted_predictions
 
     data = make_toy_dataset(tmp_path / "scene", n_scenes=1, seed=3, size=(640, 480), n_boxes=10)
-    res, _, _ = planted(data)
+    res, _, _ = planted_predictions(data)
     (tmp_path / "pred.json").write_text(json.dumps(res))
     web, grpc = _free_port(), _free_port()
     exe = Path(sys.executable).with_name("parceldata")
