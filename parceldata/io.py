@@ -171,16 +171,21 @@ def read_image(path: str | Path, *, field: str, kind: str, shape: tuple[int, int
     return img
 
 
+MIN_CAMERA_RANGE_MM = 250  # no RGB-D camera of this field reads nearer (RealSense D435 about 300 mm)
+
+
 def check_depth_units(depth: np.ndarray, *, path: str | Path, field: str = "depth") -> None:
     """Refuse a depth map that is plainly not in millimetres (metres or centimetres written as
-    uint16) or that holds no reading at all. No RGB-D camera of this field reads below 100 mm."""
+    uint16) or that holds no reading at all. No RGB-D camera of this field reads nearer than
+    :data:`MIN_CAMERA_RANGE_MM`."""
     valid = depth[depth > 0]
     if not valid.size:
         raise FormatError("depth holds no reading at all (every pixel is 0)", file=path, field=field,
                           hint="check the export of the depth images; 0 means no reading")
     med = float(np.median(valid))
-    if med < 100:
-        raise FormatError(f"depth median {med:.0f} is below 100 mm: the depth looks like metres or "
+    if med < MIN_CAMERA_RANGE_MM:
+        raise FormatError(f"depth median {med:.0f} is below {MIN_CAMERA_RANGE_MM} mm, nearer than any depth "
+                          "camera reads: the depth looks like metres or "
                           "centimetres, not millimetres", file=path, field=field,
                           hint="save depth as uint16 millimetres, or pass the right --depth-scale")
 

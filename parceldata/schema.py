@@ -210,6 +210,17 @@ class Parcel:
 
 
 @dataclass(frozen=True)
+class SceneSource:
+    """Where an imported scene came from (``null`` for generated scenes)."""
+
+    importer: str  # labelme | voc | coco | masks
+    files: tuple[str, ...]  # the source files read, as the import was given them
+    content_hash: str  # "sha256:<hex>" over the contents of ``files`` (and, for COCO, this image's entries)
+    instances: dict[str, int] = field(default_factory=dict)  # annotation (mask file, shape, ...) -> instance_id
+    dropped: dict[str, str] = field(default_factory=dict)  # annotation -> why it gave no parcel
+
+
+@dataclass(frozen=True)
 class Scene:
     format_version: int
     scene_id: str
@@ -221,6 +232,7 @@ class Scene:
     parcels: tuple[Parcel, ...]
     pick_order: tuple[int, ...] | None = None  # instance ids, a physics-checked removal order
     sim: SimInfo | None = None
+    source: SceneSource | None = None  # imported scenes: the source files, their content hash, instance ids
 
     def _check(self) -> str | None:
         if self.format_version != FORMAT_VERSION:

@@ -93,9 +93,9 @@ def write_voc(folder: Path, *, depth: bool = True) -> Path:
     return folder
 
 
-def write_masks(folder: Path) -> Path:
+def write_masks(folder: Path, seed: int = 0) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    rgb, d, ms = capture()
+    rgb, d, ms = capture(seed=seed)
     io.write_png(folder / "rgb.png", rgb)
     io.write_png(folder / "depth.png", d)
     for k, ((cat, _, _), m) in enumerate(zip(PARCELS, ms)):

@@ -61,7 +61,8 @@ def test_labelme_groups_rectangles_and_image_data(tmp_path):
         {"label": "Box", "points": [[2, 2], [20, 2], [20, 10], [2, 10]], "group_id": 5, "shape_type": "polygon"},
         {"label": "box", "points": [[2, 14], [20, 14], [20, 20], [2, 20]], "group_id": 5, "shape_type": "polygon"},
         {"label": "carton", "points": [[30, 30], [50, 40]], "group_id": None, "shape_type": "rectangle"},
-        {"label": "p1", "points": [[3, 3]], "group_id": 5, "shape_type": "point"},
+        # a point that is not a keypoint (p1..p4 are imported as keypoints, issue 14)
+        {"label": "centre", "points": [[3, 3]], "group_id": 5, "shape_type": "point"},
     ]
     doc = {"shapes": shapes, "imagePath": "missing.png", "imageData": base64.b64encode(png).decode()}
     (src / "a.json").write_text(json.dumps(doc))
@@ -93,7 +94,7 @@ def test_append_adds_scenes(tmp_path):
     labelme.import_dir(a, out)
     with pytest.raises(Exception, match="already holds a dataset"):
         labelme.import_dir(a, out)
-    labelme.import_dir(a, out, append=True, split="val")
+    labelme.import_dir(a, out, append=True, split="val", allow_duplicates=True)  # the same capture again
     m = io.read_manifest(out)
     assert m.splits == {"train": ["img0"], "val": ["img0_2"]} and m.counts.parcels == 6
     assert validate_dataset(out).ok

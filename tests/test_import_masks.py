@@ -52,8 +52,8 @@ def test_masks_depth_scale_and_pose(tmp_path):
 
 def test_masks_many_captures_with_stem(tmp_path):
     root = tmp_path / "caps"
-    for name in ("a", "b"):
-        src = write_masks(tmp_path / name)
+    for i, name in enumerate(("a", "b")):
+        src = write_masks(tmp_path / name, seed=i)
         (root / "rgb").mkdir(parents=True, exist_ok=True)
         (src / "rgb.png").rename(root / "rgb" / f"{name}.png")
         (root / "depth").mkdir(exist_ok=True)

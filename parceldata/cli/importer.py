@@ -17,7 +17,8 @@ parceldata import coco instances.json --images images_dir --out data/real_coco""
 
 def _common(p: argparse.ArgumentParser, *, depth_dir: bool = True) -> None:
     p.add_argument("--out", required=True, type=Path, help="output ParcelData dataset folder (new or empty)")
-    p.add_argument("--append", action="store_true", help="add the scenes to the existing dataset in --out")
+    p.add_argument("--append", action="store_true",
+                   help="add the scenes to the existing imported dataset in --out (a generated one: use merge)")
     p.add_argument("--label-map", default=None, metavar="L=CAT,...",
                    help=f"map annotation labels to categories ({', '.join(CATEGORIES)}), e.g. carton=box,bag=pouch")
     p.add_argument("--intrinsics", type=Path, default=None,
@@ -30,7 +31,11 @@ def _common(p: argparse.ArgumentParser, *, depth_dir: bool = True) -> None:
                    help="metres per depth-PNG unit (default 0.001: millimetres)")
     p.add_argument("--T-world-cam", dest="T_world_cam", type=Path, default=None,
                    help="JSON 4x4 camera pose T_world_cam (metres, OpenCV camera axes)")
-    p.add_argument("--split", default="train", choices=list(SPLITS), help="split the scenes go to (default train)")
+    p.add_argument("--split", default=None, choices=list(SPLITS),
+                   help="split the scenes go to (default train; Labelme: the split ticked in the image flags, "
+                        "else train)")
+    p.add_argument("--allow-duplicates", action="store_true",
+                   help="import a capture even when one with the same content hash is already in --out")
     p.add_argument("--seed", type=int, default=0, help="seed of the RANSAC draws (default 0)")
 
 
@@ -76,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     if scale is not None and not scale > 0:
         raise ParcelDataError("--depth-scale must be positive", field="--depth-scale")
     kw = dict(label_map=label_map, intrinsics=args.intrinsics, T_world_cam=args.T_world_cam, seed=args.seed,
-              split=args.split, append=args.append)
+              split=args.split, append=args.append, allow_duplicates=args.allow_duplicates)
     if args.format == "labelme":
         from parceldata.importers import labelme
         summary = labelme.import_dir(args.src, args.out, depth_dir=args.depth_dir, depth_scale=scale or 0.001, **kw)
@@ -95,7 +100,19 @@ def run(args: argparse.Namespace) -> int:
                                   field="--intrinsics")
         summary = masks.import_masks(args.out, rgb=args.rgb, masks=args.masks, depth=args.depth,
                                      depth_scale=scale or 0.001, category=args.category, **kw)
-    print(f"imported {args.format} into {args.out}: " + ", ".join(f"{k} {v}" for k, v in summary.items()))
+    print(summary_line(args.format, args.out, summary))
     write_run_record(args.out, args)
     print(f"next: parceldata validate {args.out}")
     return 0
+
+
+def summary_line(fmt: str, out: Path, summary: dict) -> str:
+    """``imported masks into DIR: scenes 4, parcels 36, ...``; after ``--append`` it adds what the
+    dataset now holds: ``... (the dataset now has 5 scenes, 44 parcels)``."""
+    items = dict(summary)
+    total = (items.pop("total scenes", None), items.pop("total parcels", None))
+    line = f"imported {fmt} into {out}: " + ", ".join(f"{k} {v}" for k, v in items.items())
+    if total[0] is not None:
+        line = line.replace(": scenes", ": added scenes", 1)
+        line += f" (the dataset now has {total[0]} scenes, {total[1]} parcels)"
+    return line

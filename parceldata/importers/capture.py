@@ -4,13 +4,14 @@ scene step: the parcels are painted into one instance map and their labels deriv
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from parceldata import camera, io
+from parceldata import camera, io, labels, masks
 from parceldata.derive import DeriveConfig, Instance, derive_scene
 from parceldata.errors import AnnotationError, ParcelDataError
 from parceldata.schema import (
@@ -21,7 +22,13 @@ from parceldata.schema import (
     Parcel,
     Scene,
     SceneFiles,
+    SceneSource,
 )
+
+MIN_CAMERA_RANGE_M = io.MIN_CAMERA_RANGE_MM / 1000.0
+"""No RGB-D camera of this field reads nearer than this (Kinect v1/v2 0.5 m, RealSense D435 about
+0.3 m, Zivid and Photoneo 0.3 m and more): imported depth whose median lies below it is in the wrong
+unit."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,8 @@ class Annotated:
     amodal: np.ndarray | None = None  # (H, W) bool
     face_mask: np.ndarray | None = None  # (H, W) bool, the complete sorting face as a mask
     instance_id: int | None = None  # the id the annotation gave (Labelme group_id, COCO instance_id)
+    source_key: str | None = None  # names the annotation in its file (mask file, "shapes[3]", ...)
+    keypoints: np.ndarray | None = None  # (4, 2) pixel (u, v) P1..P4 as annotated, NaN where not given
 
 
 @dataclass
@@ -47,6 +56,20 @@ class Capture:
     K: np.ndarray | None = None
     T_world_cam: np.ndarray | None = None
     parcels: list[Annotated] = field(default_factory=list)
+    source_files: list[Path] = field(default_factory=list)  # every file read; their contents are hashed
+    source_extra: bytes = b""  # hashed with them: the part of a shared file that is this capture's (COCO)
+    dropped: dict[str, str] = field(default_factory=dict)  # annotations refused before painting, with why
+    split: str | None = None  # the split the annotation asks for (Labelme flags); None: the import's
+
+
+def content_hash(files: list[Path], extra: bytes = b"") -> str:
+    """``sha256:<hex>`` over the contents of ``files`` in order (not their names or places) and
+    ``extra``: the same capture copied elsewhere hashes the same."""
+    h = hashlib.sha256()
+    for f in files:
+        h.update(hashlib.sha256(Path(f).read_bytes()).digest())
+    h.update(hashlib.sha256(extra).digest())
+    return "sha256:" + h.hexdigest()
 
 
 def order_by_depth(parcels: list[Annotated], depth_mm: np.ndarray | None) -> list[Annotated]:
@@ -62,8 +85,8 @@ def order_by_depth(parcels: list[Annotated], depth_mm: np.ndarray | None) -> lis
     return sorted(parcels, key=key)
 
 
-def build_scene(cap: Capture, rng: np.random.Generator, cfg: DeriveConfig, split: str
-                ) -> tuple[Scene, io.SceneArrays]:
+def build_scene(cap: Capture, rng: np.random.Generator, cfg: DeriveConfig, split: str, *,
+                importer: str = "import", content: str | None = None) -> tuple[Scene, io.SceneArrays]:
     """Paint the capture's parcels into an instance map, derive the labels and make the scene."""
     h, w = cap.rgb.shape[:2]
     ids = np.zeros((h, w), np.uint16)
@@ -89,12 +112,28 @@ def build_scene(cap: Capture, rng: np.random.Generator, cfg: DeriveConfig, split
     keep = all(g is not None and 1 <= g <= 65535 for g in given) and len(set(given)) == len(given)
     remap = np.zeros(len(cap.parcels) + 1, np.uint16)
     final: list[Parcel] = []
+    instance_of: dict[str, int] = {}
     for new, (p, g) in enumerate(zip(parcels, given), start=1):
         nid = int(g) if keep else new
         remap[p.instance_id] = nid
+        a = cap.parcels[p.instance_id - 1]
+        instance_of[_key(a, p.instance_id)] = nid
+        if a.keypoints is not None:
+            p = annotated_keypoints(p, a.keypoints)
         final.append(_replace_id(p, nid))
     final.sort(key=lambda p: p.instance_id)
+    painted = {i.instance_id for i in instances}
+    derived = {p.instance_id for p in parcels}
+    dropped = dict(cap.dropped)
+    for k, a in enumerate(cap.parcels, start=1):
+        if k not in painted:
+            dropped[_key(a, k)] = "no visible pixel left: later annotations cover all of it"
+        elif k not in derived:
+            dropped[_key(a, k)] = "no parcel could be derived from it"
     ids = remap[ids]
+    source = SceneSource(importer=importer, files=tuple(str(f) for f in cap.source_files),
+                         content_hash=content or content_hash(cap.source_files, cap.source_extra),
+                         instances=instance_of, dropped=dropped)
     cam = Camera(K=_tup(K), width=w, height=h, T_world_cam=None if cap.T_world_cam is None else _tup(cap.T_world_cam),
                  depth_scale=0.001, model="custom" if cap.K is not None else "nominal")
     files = SceneFiles(rgb="rgb.png", depth="depth.png" if cap.depth_mm is not None else None, depth_clean=None,
@@ -106,13 +145,34 @@ def build_scene(cap: Capture, rng: np.random.Generator, cfg: DeriveConfig, split
     scene = Scene(format_version=FORMAT_VERSION, scene_id=cap.scene_id, split=split, seed=None, files=files,
                   camera=cam, conditions=Conditions(layout="real", suite="import", camera_tilt_deg=tilt,
                                                     lighting=Lighting(level="real")),
-                  parcels=tuple(final))
+                  parcels=tuple(final), source=source)
     arrays = io.SceneArrays(rgb=cap.rgb, depth=cap.depth_mm, depth_clean=None, instances=ids, regions=regions)
     return scene, arrays
 
 
 def _replace_id(p: Parcel, new: int) -> Parcel:
     return replace(p, instance_id=new)
+
+
+def _key(a: Annotated, k: int) -> str:
+    return a.source_key if a.source_key is not None else f"annotation {k}"
+
+
+def annotated_keypoints(p: Parcel, points: np.ndarray) -> Parcel:
+    """The parcel with its keypoints taken from an annotation (4, 2), NaN rows where a point was not
+    annotated. With all four given they replace the derived ones; with fewer, the given points replace
+    the derived points of the same name (and without derived keypoints the parcel keeps none). The
+    result is put in the P1..P4 order of :func:`parceldata.labels.order_corners` and gets COCO
+    visibilities against the visible sorting face. The grasp, face and pickable flag stay derived."""
+    pts = np.asarray(points, dtype=np.float64).reshape(4, 2).copy()
+    given = ~np.isnan(pts).any(axis=1)
+    if not given.all():
+        if p.keypoints is None:
+            return p
+        derived = np.array([[k.u, k.v] for k in p.keypoints])
+        pts[~given] = derived[~given]
+    face = p.sorting_face.visible if p.sorting_face is not None else p.visible_mask
+    return replace(p, keypoints=labels.keypoints_from_px(labels.order_corners(pts), masks.decode(face)))
 
 
 def _tup(m: np.ndarray) -> tuple[tuple[float, ...], ...]:
@@ -127,11 +187,15 @@ def load_rgb(path: Path, *, file: str | Path, field: str) -> np.ndarray:
 
 
 def load_depth(path: Path, depth_scale: float, shape: tuple[int, int]) -> np.ndarray:
-    """A uint16 depth PNG in units of ``depth_scale`` metres -> (H, W) uint16 millimetres, 0 kept."""
+    """A uint16 depth PNG in units of ``depth_scale`` metres -> (H, W) uint16 millimetres, 0 kept.
+
+    The one depth reader of every importer. Depth whose valid median lies nearer than any depth
+    camera reads (:data:`MIN_CAMERA_RANGE_M`) is refused, with the ``--depth-scale`` that would fit."""
     try:
         raw = io.read_image(path, field="depth", kind="depth", shape=shape)
     except ParcelDataError as e:
         raise AnnotationError(e.reason, file=path, field="depth", hint=e.hint) from None
+    check_depth_range(raw, depth_scale, path=path)
     mm = raw if abs(depth_scale - 0.001) < 1e-12 else camera.metres_to_depth_png(
         camera.depth_png_to_metres(raw, depth_scale), 0.001)
     try:
@@ -140,6 +204,35 @@ def load_depth(path: Path, depth_scale: float, shape: tuple[int, int]) -> np.nda
         raise AnnotationError(e.reason, file=path, field="depth",
                               hint=f"this depth was read with --depth-scale {depth_scale}; {e.hint}") from None
     return mm
+
+
+def suggest_depth_scale(median_units: float) -> float | None:
+    """The first of 0.0001, 0.001, 0.01, 0.1, 1 (metres per unit) that puts ``median_units`` between
+    :data:`MIN_CAMERA_RANGE_M` and 20 m, or None."""
+    for s in (0.0001, 0.001, 0.01, 0.1, 1.0):
+        if MIN_CAMERA_RANGE_M <= median_units * s <= 20.0:
+            return s
+    return None
+
+
+def check_depth_range(raw: np.ndarray, depth_scale: float, *, path: str | Path) -> None:
+    """Refuse a depth PNG whose valid median, read at ``depth_scale`` metres per unit, lies nearer
+    than :data:`MIN_CAMERA_RANGE_M` (centimetres read as millimetres, say)."""
+    valid = raw[raw > 0]
+    if not valid.size:
+        return  # io.check_depth_units names that case
+    med = float(np.median(valid))
+    if med * depth_scale >= MIN_CAMERA_RANGE_M:
+        return
+    fit = suggest_depth_scale(med)
+    unit = {0.0001: "tenths of a millimetre", 0.001: "millimetres", 0.01: "centimetres", 0.1: "decimetres",
+            1.0: "metres"}
+    hint = (f"if the PNG holds {unit[fit]}, pass --depth-scale {fit:g} (the median is then {med * fit:.2f} m)"
+            if fit is not None else "check how the depth was exported")
+    raise AnnotationError(
+        f"depth median is {med:.0f} units x {depth_scale:g} m = {med * depth_scale:.3f} m, nearer than any depth "
+        f"camera reads ({MIN_CAMERA_RANGE_M:g} m): the depth is not in units of {depth_scale:g} m",
+        file=path, field="depth", hint=hint)
 
 
 def load_capture_depth(depth_file: Path | None, K: np.ndarray | None, K_size: tuple[int, int] | None,

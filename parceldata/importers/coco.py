@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -121,8 +122,8 @@ def _bbox_mask(bbox: Any, h: int, w: int, *, file: Path, field: str) -> np.ndarr
 def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
                 label_map: dict[str, str] | None = None, depth_dir: str | Path | None = None,
                 intrinsics: str | Path | None = None, depth_scale: float | None = None,
-                T_world_cam: str | Path | None = None, seed: int = 0, split: str = "train",
-                append: bool = False) -> dict[str, Any]:
+                T_world_cam: str | Path | None = None, seed: int = 0, split: str | None = None,
+                append: bool = False, allow_duplicates: bool = False) -> dict[str, Any]:
     """Import a COCO instances file whose images lie under ``images``; returns a summary."""
     path = Path(coco_file)
     root = Path(images)
@@ -165,7 +166,19 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
     if unknown:
         raise AnnotationError(f"annotations refer to image_id {unknown[0]}, which is not in images[]", file=path,
                               field="annotations")
-    writer = ImportWriter(out, importer="coco", options=options, seed=seed, split=split, append=append)
+    writer = ImportWriter(out, importer="coco", options=options, seed=seed, split=split, append=append,
+                          allow_duplicates=allow_duplicates)
+    with writer:
+        crowd = _import_images(writer, path, root, imgs, by_image, cat_of, K_cli, K_size, T_cli, depth_scale,
+                               depth_dir)
+        writer.finish()
+    return writer.summary(**{"crowd skipped": crowd})
+
+
+def _import_images(writer: ImportWriter, path: Path, root: Path, imgs: list[Any],
+                   by_image: dict[int, list[tuple[int, dict]]], cat_of: dict[int, str], K_cli: np.ndarray | None,
+                   K_size: tuple[int, int] | None, T_cli: np.ndarray | None, depth_scale: float | None,
+                   depth_dir: str | Path | None) -> int:
     crowd = 0
     for i, im in progress(list(enumerate(imgs)), desc="import coco", unit="image"):
         f = f"images[{i}]"
@@ -237,11 +250,16 @@ def import_file(coco_file: str | Path, out: str | Path, *, images: str | Path,
             if inst is not None:
                 check_type(inst, int, file=path, field=f"{fa}.instance_id")
             parcels.append(Annotated(category=cat_of[cid], mask=mask, amodal=amodal, face_mask=face,
-                                     instance_id=inst))
+                                     instance_id=inst, source_key=fa))
         sid = im.get("scene_id")
         stem = sid if isinstance(sid, str) and sid else Path(fname.replace("\\", "/")).stem
+        # This image's part of the shared COCO file (its entry and its annotations, ids left out) is
+        # hashed with the image and depth files.
+        own = {"image": {k: v for k, v in im.items() if k != "id"},
+               "annotations": [{k: v for k, v in a.items() if k not in ("id", "image_id")}
+                               for _, a in by_image.get(iid, [])]}
         writer.add(Capture(scene_id=writer.new_scene_id(stem), source_file=str(path), rgb=rgb, depth_mm=depth,
-                           K=K, T_world_cam=T, parcels=parcels))
-    m = writer.finish()
-    return {"scenes": writer.n_scenes, "parcels": writer.n_parcels, "crowd skipped": crowd,
-            "absent fields": len(m.absent_fields)}
+                           K=K, T_world_cam=T, parcels=parcels,
+                           source_files=[img_file] + ([depth_file] if depth_file is not None else []),
+                           source_extra=json.dumps(own, sort_keys=True, separators=(",", ":")).encode()))
+    return crowd

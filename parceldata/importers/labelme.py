@@ -8,7 +8,12 @@ Rules (written in the README, "import labelme"):
   parcel; shapes sharing a ``group_id`` form one parcel (a parcel split in two by an occluder);
 * a shape labelled ``face`` with a parcel's ``group_id`` is that parcel's complete sorting face;
   ``amodal`` likewise gives its amodal outline;
-* ``point``, ``line`` and ``linestrip`` shapes are skipped; later shapes cover earlier ones;
+* ``point`` shapes labelled ``p1`` .. ``p4`` with a parcel's ``group_id`` are its keypoints (as
+  ``prelabel`` writes them): they replace the derived keypoints (see
+  :func:`parceldata.importers.capture.annotated_keypoints`); other ``point``, ``line`` and
+  ``linestrip`` shapes are skipped; later shapes cover earlier ones;
+* the image ``flags`` ``{"train": true, "val": false, "test": false}`` (as ``export --format
+  labelme`` writes them) give the scene's split unless ``--split`` is given;
 * Labelme points are pixel-centre coordinates (u, v), as the format's own rasteriser uses them.
 """
 
@@ -30,6 +35,7 @@ from parceldata.importers.capture import Annotated, Capture
 from parceldata.importers.fields import check_type, need, points_array
 from parceldata.importers.writer import ImportWriter
 from parceldata.progress import progress
+from parceldata.schema import KEYPOINT_NAMES, SPLITS
 
 FACE_LABELS = ("face", "sorting_face")
 AMODAL_LABELS = ("amodal",)
@@ -123,6 +129,7 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
 
     groups: dict[Any, dict[str, Any]] = {}
     order: list[Any] = []
+    keypoints: dict[int, np.ndarray] = {}
     skipped = 0
     for i, shp in enumerate(shapes):
         f = f"shapes[{i}]"
@@ -134,6 +141,19 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
         gid = shp.get("group_id")
         if gid is not None:
             check_type(gid, int, file=path, field=f"{f}.group_id")
+        if stype == "point" and label.strip().lower() in KEYPOINT_NAMES:
+            if gid is None:
+                raise AnnotationError(f"keypoint {label!r} needs the group_id of its parcel", file=path,
+                                      field=f"{f}.group_id")
+            pt = points_array(shp.get("points"), file=path, field=f"{f}.points")
+            if len(pt) != 1:
+                raise AnnotationError(f"a point shape has 1 point, got {len(pt)}", file=path, field=f"{f}.points")
+            kp = keypoints.setdefault(gid, np.full((4, 2), np.nan))
+            j = KEYPOINT_NAMES.index(label.strip().lower())
+            if not np.isnan(kp[j]).any():
+                raise AnnotationError(f"group {gid} has two {label!r} points", file=path, field=f)
+            kp[j] = pt[0]
+            continue
         if stype in SKIPPED_TYPES:
             skipped += 1
             continue
@@ -166,6 +186,10 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
             order.append(key)
         g["cats"].append(cat)
         g["mask"] = g["mask"] | mask
+    orphans = sorted(set(keypoints) - {k[1] for k in order if k[0] == "g"})
+    if orphans:
+        raise AnnotationError(f"keypoints with group_id {orphans[0]} but no parcel outline of that group_id",
+                              file=path, field="shapes")
     parcels = []
     for key in order:
         g = groups[key]
@@ -176,16 +200,35 @@ def read_capture(path: Path, root: Path, *, scene_id: str, label_map: dict[str, 
             raise AnnotationError(f"group_id {key[1]} mixes labels {sorted(set(g['cats']))}", file=path,
                                   field="shapes")
         parcels.append(Annotated(category=g["cats"][0], mask=g["mask"], face_polygon=g.get("face"),
-                                 amodal=g.get("amodal"), instance_id=key[1] if key[0] == "g" else None))
+                                 amodal=g.get("amodal"), instance_id=key[1] if key[0] == "g" else None,
+                                 source_key=f"group_id {key[1]}" if key[0] == "g" else f"shapes[{key[1]}]",
+                                 keypoints=keypoints.get(key[1]) if key[0] == "g" else None))
+    files = [path] + ([img_file] if img_file is not None and img_file.is_file() else []) + (
+        [depth_file] if depth is not None else [])
     return Capture(scene_id=scene_id, source_file=str(path), rgb=rgb, depth_mm=depth, K=K,
-                   T_world_cam=T_world_cam, parcels=parcels), skipped
+                   T_world_cam=T_world_cam, parcels=parcels, source_files=files,
+                   split=split_from_flags(data.get("flags"), file=path)), skipped
+
+
+def split_from_flags(flags: Any, *, file: Path) -> str | None:
+    """The split named by Labelme image flags (``{"train": true, "val": false, "test": false}``), or
+    None when the flags name none. Two splits set at once is an error."""
+    if flags is None:
+        return None
+    check_type(flags, dict, file=file, field="flags")
+    on = [name for name in SPLITS if flags.get(name) is True]
+    if len(on) > 1:
+        raise AnnotationError(f"flags set more than one split: {', '.join(on)}", file=file, field="flags",
+                              hint="tick one of train, val and test in Labelme's flags")
+    return on[0] if on else None
 
 
 def import_dir(src: str | Path, out: str | Path, *, label_map: dict[str, str] | None = None,
                depth_dir: str | Path | None = None, intrinsics: str | Path | None = None,
                depth_scale: float = 0.001, T_world_cam: str | Path | None = None, seed: int = 0,
-               split: str = "train", append: bool = False) -> dict[str, Any]:
-    """Import every Labelme JSON under ``src`` into the dataset ``out``; returns a summary."""
+               split: str | None = None, append: bool = False, allow_duplicates: bool = False) -> dict[str, Any]:
+    """Import every Labelme JSON under ``src`` into the dataset ``out``; returns a summary. Each
+    scene goes to ``split`` when given, else to the split its image flags name, else to train."""
     src = Path(src)
     if not src.is_dir():
         raise AnnotationError("source folder does not exist", file=src)
@@ -198,18 +241,21 @@ def import_dir(src: str | Path, out: str | Path, *, label_map: dict[str, str] | 
     options = {"source": str(src), "label_map": label_map or {}, "depth_dir": None if depth_dir is None else
                str(depth_dir), "intrinsics": None if intrinsics is None else str(intrinsics),
                "depth_scale": depth_scale, "T_world_cam": None if T_world_cam is None else str(T_world_cam)}
-    writer = ImportWriter(out, importer="labelme", options=options, seed=seed, split=split, append=append)
+    writer = ImportWriter(out, importer="labelme", options=options, seed=seed, split=split, append=append,
+                          allow_duplicates=allow_duplicates)
     skipped = not_labelme = 0
-    for path in progress(files, desc="import labelme", unit="file"):
-        got = read_capture(path, src, scene_id=writer.new_scene_id(path.stem), label_map=label_map or {},
-                           depth_dir=Path(depth_dir) if depth_dir else None, K=K, K_size=K_size,
-                           depth_scale=depth_scale, T_world_cam=T)
-        if got is None:
-            not_labelme += 1
-            continue
-        cap, n_skip = got
-        skipped += n_skip
-        writer.add(cap)
-    m = writer.finish()
-    return {"scenes": writer.n_scenes, "parcels": writer.n_parcels, "skipped shapes": skipped,
-            "other json files": not_labelme, "absent fields": len(m.absent_fields)}
+    with writer:
+        for path in progress(files, desc="import labelme", unit="file"):
+            got = read_capture(path, src, scene_id=writer.new_scene_id(path.stem), label_map=label_map or {},
+                               depth_dir=Path(depth_dir) if depth_dir else None, K=K, K_size=K_size,
+                               depth_scale=depth_scale, T_world_cam=T)
+            if got is None:
+                not_labelme += 1
+                continue
+            cap, n_skip = got
+            skipped += n_skip
+            if split is not None:
+                cap.split = None  # --split given: it wins over the flags
+            writer.add(cap)
+        writer.finish()
+    return writer.summary(**{"skipped shapes": skipped, "other json files": not_labelme})

@@ -8,12 +8,17 @@ One capture: ``--rgb RGB.png --masks 'masks/*.png' [--depth DEPTH.png]``. Many c
 A mask's category is the category name found in its file name (``003_pouch.png``,
 ``bubble_mailer-2.png``, or a ``--label-map`` key), else ``--category``. Masks may overlap (SAM's
 do): the nearer parcel (smaller median depth) keeps the shared pixels.
+
+An all-zero mask gives no parcel: it is skipped with a warning and counted ("empty masks skipped").
+Which mask file became which instance id is recorded in the scene's ``source.instances`` (the ids
+are renumbered 1..n in paint order), the skipped ones in ``source.dropped``.
 """
 
 from __future__ import annotations
 
 import glob as globlib
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -79,19 +84,25 @@ def read_capture(rgb_file: Path, mask_files: list[Path], depth_file: Path | None
     if not mask_files:
         raise AnnotationError("no mask files matched --masks", file=rgb_file, field="--masks")
     parcels = []
+    empty: dict[str, str] = {}
     for mf in mask_files:
         m = read_mask(mf, (h, w))
         if not m.any():
+            empty[str(mf)] = "the mask is all zero"
             continue
-        parcels.append(Annotated(category=category_from_name(mf.stem, label_map, category, file=mf), mask=m))
+        parcels.append(Annotated(category=category_from_name(mf.stem, label_map, category, file=mf), mask=m,
+                                 source_key=str(mf)))
+    files = [rgb_file] + ([depth_file] if depth_file is not None else []) + list(mask_files)
     return Capture(scene_id=scene_id, source_file=str(rgb_file), rgb=rgb, depth_mm=depth, K=K,
-                   T_world_cam=T_world_cam, parcels=capture.order_by_depth(parcels, depth))
+                   T_world_cam=T_world_cam, parcels=capture.order_by_depth(parcels, depth), source_files=files,
+                   dropped=empty)
 
 
 def import_masks(out: str | Path, *, rgb: str, masks: str, intrinsics: str | Path, depth: str | None = None,
                  depth_scale: float = 0.001, T_world_cam: str | Path | None = None,
                  label_map: dict[str, str] | None = None, category: str | None = None, seed: int = 0,
-                 split: str = "train", append: bool = False) -> dict[str, Any]:
+                 split: str | None = None, append: bool = False, allow_duplicates: bool = False
+                 ) -> dict[str, Any]:
     """Import one capture, or many with ``{stem}`` patterns (module docstring)."""
     if category is not None and category not in CATEGORIES:
         raise ParcelDataError(f"--category {category!r} is not one of {', '.join(CATEGORIES)}", field="--category")
@@ -116,14 +127,23 @@ def import_masks(out: str | Path, *, rgb: str, masks: str, intrinsics: str | Pat
     options = {"rgb": rgb, "masks": masks, "depth": depth, "intrinsics": str(intrinsics), "depth_scale": depth_scale,
                "T_world_cam": None if T_world_cam is None else str(T_world_cam), "label_map": label_map or {},
                "category": category}
-    writer = ImportWriter(out, importer="masks", options=options, seed=seed, split=split, append=append)
-    for f in progress(rgb_files, desc="import masks", unit="capture"):
-        stem = f.stem
-        mask_files = _expand(masks, stem)
-        mask_files = [m for m in mask_files if m.resolve() != f.resolve()]
-        dfile = Path(depth.replace("{stem}", stem)) if depth is not None else None
-        cap = read_capture(f, mask_files, dfile, scene_id=writer.new_scene_id(stem), K=K, K_size=(kw, kh),
-                           depth_scale=depth_scale, T_world_cam=T, label_map=label_map or {}, category=category)
-        writer.add(cap)
-    m = writer.finish()
-    return {"scenes": writer.n_scenes, "parcels": writer.n_parcels, "absent fields": len(m.absent_fields)}
+    writer = ImportWriter(out, importer="masks", options=options, seed=seed, split=split, append=append,
+                          allow_duplicates=allow_duplicates)
+    with writer:
+        for f in progress(rgb_files, desc="import masks", unit="capture"):
+            stem = f.stem
+            mask_files = _expand(masks, stem)
+            mask_files = [m for m in mask_files if m.resolve() != f.resolve()]
+            dfile = Path(depth.replace("{stem}", stem)) if depth is not None else None
+            cap = read_capture(f, mask_files, dfile, scene_id=writer.new_scene_id(stem), K=K, K_size=(kw, kh),
+                               depth_scale=depth_scale, T_world_cam=T, label_map=label_map or {}, category=category)
+            for name in cap.dropped:
+                warn(f"warning: {name}: the mask is all zero (no parcel); skipped")
+            writer.empty_masks += len(cap.dropped)
+            writer.add(cap)
+        writer.finish()
+    return writer.summary()
+
+
+def warn(msg: str) -> None:
+    print(msg, file=sys.stderr)

@@ -83,8 +83,8 @@ def read_capture(path: Path, root: Path, images_dir: Path | None, *, scene_id: s
         if (sw, sh) != (w, h) and (sw, sh) != (0, 0):
             raise AnnotationError(f"size is {sw:g}x{sh:g} but the image is {w}x{h}", file=path,
                                   field="annotation.size")
-    depth = capture.load_capture_depth(capture.find_depth(img_file, depth_dir), K, K_size, depth_scale, (h, w),
-                                      file=path)
+    depth_file = capture.find_depth(img_file, depth_dir)
+    depth = capture.load_capture_depth(depth_file, K, K_size, depth_scale, (h, w), file=path)
     parcels = []
     for i, obj in enumerate(ann.findall("object")):
         f = f"annotation.object[{i}]"
@@ -103,16 +103,17 @@ def read_capture(path: Path, root: Path, images_dir: Path | None, *, scene_id: s
         mask = np.zeros((h, w), bool)
         if c1 >= c0 and r1 >= r0:
             mask[r0:r1 + 1, c0:c1 + 1] = True
-        parcels.append(Annotated(category=cat, mask=mask))
+        parcels.append(Annotated(category=cat, mask=mask, source_key=f))
+    files = [path, img_file] + ([depth_file] if depth is not None else [])
     return Capture(scene_id=scene_id, source_file=str(path), rgb=rgb, depth_mm=depth, K=K,
-                   T_world_cam=T_world_cam, parcels=capture.order_by_depth(parcels, depth))
+                   T_world_cam=T_world_cam, parcels=capture.order_by_depth(parcels, depth), source_files=files)
 
 
 def import_dir(src: str | Path, out: str | Path, *, images: str | Path | None = None,
                label_map: dict[str, str] | None = None, depth_dir: str | Path | None = None,
                intrinsics: str | Path | None = None, depth_scale: float = 0.001,
-               T_world_cam: str | Path | None = None, seed: int = 0, split: str = "train",
-               append: bool = False) -> dict[str, Any]:
+               T_world_cam: str | Path | None = None, seed: int = 0, split: str | None = None,
+               append: bool = False, allow_duplicates: bool = False) -> dict[str, Any]:
     """Import every VOC ``*.xml`` under ``src`` (images beside them, or in ``images``)."""
     src = Path(src)
     if not src.is_dir():
@@ -127,11 +128,13 @@ def import_dir(src: str | Path, out: str | Path, *, images: str | Path | None = 
                "depth_dir": None if depth_dir is None else str(depth_dir),
                "intrinsics": None if intrinsics is None else str(intrinsics), "depth_scale": depth_scale,
                "T_world_cam": None if T_world_cam is None else str(T_world_cam)}
-    writer = ImportWriter(out, importer="voc", options=options, seed=seed, split=split, append=append)
-    for path in progress(files, desc="import voc", unit="file"):
-        cap = read_capture(path, root, images_dir, scene_id=writer.new_scene_id(path.stem),
-                           label_map=label_map or {}, depth_dir=Path(depth_dir) if depth_dir else None, K=K,
-                           K_size=K_size, depth_scale=depth_scale, T_world_cam=T)
-        writer.add(cap)
-    m = writer.finish()
-    return {"scenes": writer.n_scenes, "parcels": writer.n_parcels, "absent fields": len(m.absent_fields)}
+    writer = ImportWriter(out, importer="voc", options=options, seed=seed, split=split, append=append,
+                          allow_duplicates=allow_duplicates)
+    with writer:
+        for path in progress(files, desc="import voc", unit="file"):
+            cap = read_capture(path, root, images_dir, scene_id=writer.new_scene_id(path.stem),
+                               label_map=label_map or {}, depth_dir=Path(depth_dir) if depth_dir else None, K=K,
+                               K_size=K_size, depth_scale=depth_scale, T_world_cam=T)
+            writer.add(cap)
+        writer.finish()
+    return writer.summary()
