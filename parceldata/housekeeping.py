@@ -89,18 +89,52 @@ def split_dataset(root: str | Path, ratios: tuple[float, float, float], seed: in
     return splits
 
 
-def merge_datasets(sources: list[str | Path], out: str | Path, *, allow_category_mismatch: bool = False
-                   ) -> dict[str, Any]:
+def scene_content_hash(root: Path, scene: Scene) -> str:
+    """The identity of a scene for the duplicate check: an imported scene's recorded
+    ``source.content_hash`` (its source files), else the hash of its own image files."""
+    if scene.source is not None:
+        return scene.source.content_hash
+    src = io.scene_dir(root, scene.scene_id)
+    rels = [scene.files.rgb, scene.files.depth, scene.files.depth_clean, scene.files.instances, scene.files.regions]
+    return io.content_hash([io.safe_join(src, r, file=src / io.SCENE_JSON, field="files") for r in rels if r])
+
+
+def find_duplicates(dss: list[io.Dataset]) -> tuple[str, str, str] | None:
+    """The first scene that repeats an earlier one, as (earlier, later, hash) of ``DIR/scenes/ID``."""
+    seen: dict[str, str] = {}
+    for ds in dss:
+        for sid in ds.scene_ids:
+            h = scene_content_hash(ds.root, ds.scene(sid))
+            where = f"{ds.root}/{io.SCENES_DIR}/{sid}"
+            if h in seen:
+                return seen[h], where, h
+            seen[h] = where
+    return None
+
+
+def merge_datasets(sources: list[str | Path], out: str | Path, *, allow_category_mismatch: bool = False,
+                   allow_duplicates: bool = False) -> dict[str, Any]:
     """Merge datasets into ``out`` (new or empty), re-indexing scene ids as ``000000``, ``000001``, ...
 
     Scenes keep their split; instance ids are per scene and kept. Datasets whose category lists
     differ are refused unless ``allow_category_mismatch`` (then every category keeps its name and
-    the standard ids are used).
+    the standard ids are used). A dataset given twice, or a scene that repeats another (same
+    content hash, :func:`scene_content_hash`), is refused unless ``allow_duplicates``.
     """
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ParcelDataError("output folder exists and is not empty", file=out, hint="choose a new --out folder")
     dss = [io.Dataset(s) for s in sources]
+    if not allow_duplicates:
+        roots = [ds.root.resolve() for ds in dss]
+        twice = next((r for i, r in enumerate(roots) if r in roots[:i]), None)
+        if twice is not None:
+            raise ParcelDataError("this dataset is given twice: merging it would repeat every scene", file=twice,
+                                  hint="pass --allow-duplicates to merge it with itself anyway")
+        dup = find_duplicates(dss)
+        if dup is not None:
+            raise ParcelDataError(f"{dup[1]} repeats {dup[0]} (same content hash {dup[2][:19]}...)",
+                                  file=dup[1], hint="pass --allow-duplicates to keep both")
     cats0 = [(c.id, c.name) for c in dss[0].manifest.categories]
     for ds in dss[1:]:
         cats = [(c.id, c.name) for c in ds.manifest.categories]
@@ -125,6 +159,8 @@ def merge_datasets(sources: list[str | Path], out: str | Path, *, allow_category
     config = {"operation": "merge", "sources": [{"path": str(ds.root), "name": ds.manifest.name,
                                                  "source": records.to_dict(ds.manifest.source),
                                                  "scene_ids": mp} for ds, mp in zip(dss, mapping)]}
+    if allow_duplicates:
+        config["allow_duplicates"] = True
     man = write_manifest_for(out, name=out.name, kind="merge", config=config, splits=splits)
     return {"scenes": man.counts.scenes, "parcels": man.counts.parcels, "sources": len(dss)}
 

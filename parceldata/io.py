@@ -171,6 +171,17 @@ def read_image(path: str | Path, *, field: str, kind: str, shape: tuple[int, int
     return img
 
 
+def content_hash(files: list[str | Path] | tuple[str | Path, ...], extra: bytes = b"") -> str:
+    """``sha256:<hex>`` over the contents of ``files`` in order (not their names or places) and
+    ``extra``: the same capture copied elsewhere hashes the same. The duplicate check of import and
+    merge (``scene.json`` ``source.content_hash``)."""
+    h = hashlib.sha256()
+    for f in files:
+        h.update(hashlib.sha256(Path(f).read_bytes()).digest())
+    h.update(hashlib.sha256(extra).digest())
+    return "sha256:" + h.hexdigest()
+
+
 MIN_CAMERA_RANGE_MM = 250  # no RGB-D camera of this field reads nearer (RealSense D435 about 300 mm)
 
 

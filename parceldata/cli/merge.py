@@ -15,6 +15,8 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="new output dataset folder")
     p.add_argument("--allow-category-mismatch", action="store_true",
                    help="merge even if the category lists differ (categories matched by name)")
+    p.add_argument("--allow-duplicates", action="store_true",
+                   help="merge even when a scene repeats another (same content hash) or a dataset is given twice")
     return p
 
 
@@ -24,7 +26,8 @@ def run(args: argparse.Namespace) -> int:
 
     if len(args.dirs) < 2:
         raise ParcelDataError("merge needs at least two datasets", field="dirs")
-    s = merge_datasets(args.dirs, args.out, allow_category_mismatch=args.allow_category_mismatch)
+    s = merge_datasets(args.dirs, args.out, allow_category_mismatch=args.allow_category_mismatch,
+                       allow_duplicates=args.allow_duplicates)
     write_run_record(args.out, args)
     print(f"merged {s['sources']} datasets into {args.out}: {s['scenes']} scenes, {s['parcels']} parcels")
     return 0

@@ -4,7 +4,6 @@ scene step: the parcels are painted into one instance map and their labels deriv
 
 from __future__ import annotations
 
-import hashlib
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -62,14 +61,7 @@ class Capture:
     split: str | None = None  # the split the annotation asks for (Labelme flags); None: the import's
 
 
-def content_hash(files: list[Path], extra: bytes = b"") -> str:
-    """``sha256:<hex>`` over the contents of ``files`` in order (not their names or places) and
-    ``extra``: the same capture copied elsewhere hashes the same."""
-    h = hashlib.sha256()
-    for f in files:
-        h.update(hashlib.sha256(Path(f).read_bytes()).digest())
-    h.update(hashlib.sha256(extra).digest())
-    return "sha256:" + h.hexdigest()
+content_hash = io.content_hash
 
 
 def order_by_depth(parcels: list[Annotated], depth_mm: np.ndarray | None) -> list[Annotated]:
