@@ -46,6 +46,23 @@ class EvalResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     skipped: dict[str, str] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)  # operating points: score threshold, match IoU
+
+    def to_json(self) -> dict[str, Any]:
+        """What ``--out`` writes: the metrics at the top level (as before), with ``counts``,
+        ``skipped`` (metric -> reason) and ``settings`` beside them."""
+        return {**self.metrics, "counts": dict(self.counts), "skipped": dict(self.skipped),
+                "settings": dict(self.settings)}
+
+
+MATCH_IOU = 0.5  # box IoU of a true positive (precision, recall, F1) and of the matched pairs
+
+
+def describe_entries(entries: list[tuple[int, int]], limit: int = 5) -> str:
+    """``entry 12 (image_id 5), entry 40 (image_id 9) and 3 more`` for (file index, image id) pairs."""
+    names = [f"entry {k} (image_id {i})" for k, i in entries[:limit]]
+    more = len(entries) - limit
+    return ", ".join(names) + (f" and {more} more" if more > 0 else "")
 
 
 # --------------------------------------------------------------------------- ground truth -----
@@ -144,22 +161,54 @@ def _coco_block(
 
 
 def detection_block(
-    gt: dict[str, Any], preds: list[dict[str, Any]], iou_type: str, score_threshold: float, res: EvalResult
+    gt: dict[str, Any],
+    preds: list[dict[str, Any]],
+    iou_type: str,
+    score_threshold: float,
+    res: EvalResult,
+    *,
+    file: str | Path | None = None,
+    indices: Sequence[int] | None = None,
 ) -> None:
-    """COCO AP/AR (bbox or segm; segm also beside bbox when every prediction has a mask), P/R/F1, AUC."""
+    """COCO AP/AR (bbox or segm; segm also beside bbox when every prediction has a mask), P/R/F1, AUC.
+
+    ``indices`` are the predictions' positions in ``file`` (when ``preds`` is a subset of it), so that
+    messages name the file's entries."""
     gt_coco = coco_metrics_mod.coco_from_dict(gt)
-    has_segm = bool(preds) and all("segmentation" in p for p in preds)
-    if iou_type == "segm" and preds and not has_segm:
-        raise FormatError("segm evaluation needs a 'segmentation' in every prediction", field="segmentation")
+    lacking = [(indices[k] if indices is not None else k, p["image_id"])
+               for k, p in enumerate(preds) if "segmentation" not in p]
+    has_segm = bool(preds) and not lacking
+    if iou_type == "segm" and preds and lacking:
+        k, image_id = lacking[0]
+        raise FormatError(
+            f"prediction [{k}] (image_id {image_id}): has no 'segmentation', and segm evaluation needs one in "
+            f"every prediction ({len(lacking)} of {len(preds)} lack it: {describe_entries(lacking)})",
+            file=file, field=f"[{k}].segmentation",
+            hint="add a COCO RLE 'segmentation' to those entries, or evaluate with --iou-type bbox")
     _coco_block(gt_coco, preds, iou_type, "", res)
     if iou_type == "bbox":
         if has_segm:
             _coco_block(gt_coco, preds, "segm", "segm_", res)
+        elif not preds:
+            res.skipped["segm_AP..segm_ARl"] = "there are no predictions"
+        elif len(lacking) == len(preds):
+            res.skipped["segm_AP..segm_ARl"] = (
+                "no prediction carries a mask ('segmentation'); add COCO RLE masks to score them")
         else:
-            res.skipped["segm_AP..segm_ARl"] = "the predictions carry no masks"
-    pr = detection.detection_metrics(gt, preds, score_threshold=score_threshold, iou_threshold=0.5)
+            res.skipped["segm_AP..segm_ARl"] = (
+                f"{len(lacking)} of {len(preds)} predictions carry no mask ('segmentation'): "
+                f"{describe_entries(lacking)}{' in ' + str(file) if file is not None else ''}; mask AP needs a "
+                "mask on every prediction: add one to those entries (or drop them) to score masks")
+    res.counts["predictions_without_mask"] = len(lacking)
+    res.settings["score_threshold"] = score_threshold
+    res.settings["match_iou"] = MATCH_IOU
+    res.settings["score_threshold_applies_to"] = (
+        "precision, recall, F1 and the matched-pair metrics (NME, grasp, occlusion); "
+        "AP, AR and ROC_AUC use every score")
+    res.counts["predictions_at_or_above_threshold"] = sum(1 for p in preds if p["score"] >= score_threshold)
+    pr = detection.detection_metrics(gt, preds, score_threshold=score_threshold, iou_threshold=MATCH_IOU)
     why = {
-        "precision": "no detection at or above the score threshold",
+        "precision": f"no detection scores at or above the score threshold {score_threshold:g}",
         "recall": "no ground-truth object",
         "F1": "precision or recall undefined",
         "ROC_AUC": "needs both matched and unmatched detections (it ranks true against false ones)",
@@ -381,7 +430,7 @@ def evaluate_coco_file(
                     field=f"annotations[{k}].segmentation",
                 )
     res = EvalResult()
-    detection_block(gt, preds, iou_type, score_threshold, res)
+    detection_block(gt, preds, iou_type, score_threshold, res, file=pred_path)
     if any(("grasp" in a or "keypoints" in a or "occlusion_degree" in a) for a in gt["annotations"]):
         instance_block(gt, preds, score_threshold, res)
     return res
@@ -421,11 +470,13 @@ def evaluate_dataset(
         preds = predictions.read_predictions(
             pred_path, images=gt_images(gt_all), category_ids={int(c["id"]) for c in gt["categories"]}
         )
+        indices = list(range(len(preds)))
         if split:
             n_all = len(preds)
-            preds = [p for p in preds if p["image_id"] in images]
+            indices = [k for k, p in enumerate(preds) if p["image_id"] in images]
+            preds = [preds[k] for k in indices]
             res.counts["predictions_outside_split"] = n_all - len(preds)
-        detection_block(gt, preds, iou_type, score_threshold, res)
+        detection_block(gt, preds, iou_type, score_threshold, res, file=pred_path, indices=indices)
 
         @functools.lru_cache(maxsize=4)  # pairs come grouped by image; keep a few depth maps, not all
         def depth_of(image_id: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -567,7 +618,8 @@ def combine_runs(results: list[EvalResult]) -> EvalResult:
     """
     if len(results) == 1:
         return results[0]
-    out = EvalResult(skipped=dict(results[0].skipped), counts={"runs": len(results)})
+    out = EvalResult(skipped=dict(results[0].skipped), counts={"runs": len(results)},
+                     settings=dict(results[0].settings))
     keys = list(dict.fromkeys(k for r in results for k in r.metrics))
     for k in keys:
         vals = [r.metrics[k] for r in results if k in r.metrics]

@@ -5,7 +5,9 @@ Two forms:
   against a ParcelData dataset;
 - ``--coco-gt GT.json --pred PRED.json --iou-type bbox|segm`` against any COCO file.
 
-Prints a table, says why each metric that does not apply was skipped, and writes the metrics as JSON.
+Prints a table and the score threshold precision and recall use, says why each metric that does not
+apply was skipped, and writes the metrics as JSON with the counts, the reasons for each skipped
+metric and the settings beside them.
 """
 
 from __future__ import annotations
@@ -122,12 +124,16 @@ def run(args: argparse.Namespace) -> int:
         progress=lambda it: progress(it, desc="regions", unit="img"),
     )
     print(table(res.metrics))
+    if "score_threshold" in res.settings:
+        print(f"precision, recall, F1 and the matched-pair metrics count detections scoring >= "
+              f"{res.settings['score_threshold']:g} (--score-threshold) matched at box IoU >= "
+              f"{res.settings['match_iou']:g}; AP, AR and ROC_AUC use every score")
     for k, why in res.skipped.items():
         print(f"skipped {k}: {why}")
     if res.counts:
         print("counted: " + ", ".join(f"{k}={v}" for k, v in res.counts.items()))
     if args.out is not None:
-        io.atomic_write_json(args.out, res.metrics)
+        io.atomic_write_json(args.out, res.to_json())
         write_run_record(args.out, args)
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
