@@ -6,10 +6,10 @@ import shutil
 
 import numpy as np
 import pytest
-from labelling_fixtures import PARCELS, capture, write_k, write_labelme, write_masks
 
 from parceldata import io, labels, masks
 from parceldata.cli import main
+from parceldata.testing_captures import PARCELS, capture, write_k, write_labelme, write_masks
 from parceldata.validate import validate_dataset
 
 
@@ -58,10 +58,9 @@ def test_centimetre_depth_is_refused_with_the_scale_that_fits(tmp_path, capsys):
 
 
 def test_every_importer_refuses_centimetre_depth(tmp_path):
-    from labelling_fixtures import write_voc
-
     from parceldata.errors import AnnotationError
     from parceldata.importers import labelme, voc
+    from parceldata.testing_captures import write_voc
 
     lm = write_labelme(tmp_path / "lm")
     vc = write_voc(tmp_path / "voc")
