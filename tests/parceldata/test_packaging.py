@@ -25,8 +25,11 @@ def test_wheel_has_one_top_level_name(tmp_path):
                         str(src)], capture_output=True, text=True, timeout=280)
     if r.returncode != 0:
         pytest.fail(f"pip wheel failed:\n{r.stdout}\n{r.stderr}")
+    assert "deprecated" not in r.stdout + r.stderr, r.stdout + r.stderr  # e.g. a TOML-table licence
     (wheel,) = (tmp_path / "dist").glob("parceldata-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
+    meta = next(zipfile.ZipFile(wheel).read(n).decode() for n in names if n.endswith(".dist-info/METADATA"))
+    assert "License-Expression: Apache-2.0" in meta  # an SPDX string
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {"parceldata"}, tops
     # the subpackages and their data travel inside parceldata/
@@ -51,6 +54,7 @@ def test_cli_ignores_a_users_synth_eval_and_models(tmp_path):
                        text=True, timeout=280)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "SHADOWED" not in r.stdout + r.stderr
+    assert "pybullet build time" not in r.stdout + r.stderr  # the banner would split the progress bar
     r = subprocess.run([sys.executable, "-m", "parceldata", "validate", "d"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
