@@ -14,6 +14,11 @@ rules the generator shares (:mod:`parceldata.labels`, :mod:`parceldata.geometry`
   (``ransac_rect``) or in the image when there is not (``mask_rect``), united with the visible face.
   A rectangle fitted to the visible part cannot see what is hidden, so without an annotated
   polygon the occlusion degree is an upper bound.
+* **faces cut by the image border**: an annotated polygon may run outside the image; its whole
+  area (off-image part included) is the complete area. Any other complete face (an annotated mask,
+  or a fitted rectangle) that touches the image border has an unknown extent: its occlusion degree
+  and ``complete_area_px`` are null and the parcel is not pickable (datasets/README.md, "Faces cut
+  by the image border").
 * **occlusion degree**, **regions map**, the **pickable** flag, the **4 keypoints** (the central
   picking rectangle, seed 000 eqs. 9-10) and the **grasp** (pixel, camera-frame point by ray-plane
   intersection so a hole at the grasp pixel does not lose it, outward normal, Euler angles): computed
@@ -73,6 +78,8 @@ class Face:
     corners_px: np.ndarray  # (4, 2) (u, v) corners of the complete face
     plane: Plane | None  # camera frame, normal outward (towards the camera); None without depth
     source: str  # annotated | ransac_rect | mask_rect
+    complete_area_px: int | None = None  # whole-plane pixel count of an annotated polygon (None: ``complete``'s)
+    extent_unknown: bool = False  # the complete face touches the image border and was not annotated whole
 
 
 # ------------------------------------------------------------------------------ plane helpers ---
@@ -157,6 +164,18 @@ def polygon_mask(poly_uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return m.astype(bool)
 
 
+def polygon_area_px(poly_uv: np.ndarray, shape: tuple[int, int]) -> int:
+    """The pixel count of :func:`polygon_mask` over the whole image plane, off-image part included
+    (the fill on a canvas shifted by whole pixels, so it equals the in-image count for a polygon
+    inside the image)."""
+    p = np.round(np.asarray(poly_uv, dtype=np.float64)).astype(np.int64).reshape(-1, 2)
+    lo = p.min(axis=0) - 1
+    hi = p.max(axis=0) + 1
+    if (hi - lo).max() > labels.MAX_CANVAS_SCALE * max(shape):
+        return max(int(polygon_mask(poly_uv, shape).sum()), int(round(cv2.contourArea(p.astype(np.float32)))))
+    return int(polygon_mask(p - lo, (int(hi[1] - lo[1]) + 1, int(hi[0] - lo[0]) + 1)).sum())
+
+
 def _rect_corners_2d(points: np.ndarray) -> np.ndarray:
     """Minimum-area rectangle (cv2.minAreaRect) of (N, 2) points -> (4, 2) corners in order round."""
     return cv2.boxPoints(cv2.minAreaRect(np.asarray(points, dtype=np.float32).reshape(-1, 1, 2))).astype(np.float64)
@@ -218,9 +237,11 @@ def derive_face(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_wor
             face = face_mask_from_plane(visible, depth_m, K, plane, cfg.ransac_threshold_m)
             if not face.any():
                 plane, face = None, visible
+    area = None
     if inst.face_polygon is not None:
         poly = np.asarray(inst.face_polygon, dtype=np.float64)
         complete = polygon_mask(poly, shape)
+        area = polygon_area_px(poly, shape)
         corners = poly if len(poly) == 4 else _rect_corners_2d(poly)
         source = "annotated"
     elif inst.face_mask is not None and inst.face_mask.any():
@@ -236,8 +257,12 @@ def derive_face(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_wor
             corners = _rect_corners_2d(np.stack([cols, rows], 1)) if len(rows) else np.zeros((4, 2))
             source = "mask_rect"
         complete = polygon_mask(corners, shape)
-    return Face(visible=face, complete=complete | face, corners_px=np.asarray(corners, dtype=np.float64),
-                plane=plane, source=source)
+    if area is not None:  # visible face pixels outside the annotated polygon join the complete face
+        area += int((face & ~complete).sum())
+    complete = complete | face
+    unknown = area is None and labels.touches_border(complete)
+    return Face(visible=face, complete=complete, corners_px=np.asarray(corners, dtype=np.float64),
+                plane=plane, source=source, complete_area_px=area, extent_unknown=unknown)
 
 
 def derive_parcel(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_world_cam: np.ndarray | None,
@@ -252,8 +277,8 @@ def derive_parcel(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_w
     K = np.asarray(K, dtype=np.float64)
     rule = cfg.rule
     face = derive_face(inst, depth_m, K, T_world_cam, rng, cfg)
-    keypoints = grasp = None
-    occ = None
+    keypoints = grasp = sort_pos = None
+    occ = area = None
     pickable = False
     normal_cam = normal_world = None
     plane = face.plane
@@ -272,11 +297,14 @@ def derive_parcel(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_w
                 nw = camera.rotate(T_world_cam, plane.normal)[0]
                 normal_world = tuple(float(x) for x in nw / np.linalg.norm(nw))
         lab = labels.face_labels(labels.FaceGeometry(visible=face.visible, complete=face.complete,
-                                                     picking_rect_px=rect, normal_cam=normal_cam, plane=plane),
+                                                     picking_rect_px=rect, normal_cam=normal_cam, plane=plane,
+                                                     complete_area_px=face.complete_area_px,
+                                                     extent_unknown=face.extent_unknown),
                                  K, T_world_cam, rule)
         occ, keypoints, grasp, pickable = lab.occlusion_degree, lab.keypoints, lab.grasp, lab.pickable
+        sort_pos, area = lab.sorting_position_px, lab.complete_area_px
     sorting_face = SortingFace(
-        visible=masks.encode(face.visible), complete=masks.encode(face.complete),
+        visible=masks.encode(face.visible), complete=masks.encode(face.complete), complete_area_px=area,
         normal_cam=None if normal_cam is None else tuple(float(x) for x in normal_cam),
         normal_world=normal_world, source=face.source)
     parcel = Parcel(
@@ -284,7 +312,7 @@ def derive_parcel(inst: Instance, depth_m: np.ndarray | None, K: np.ndarray, T_w
         area=int(visible.sum()), visible_mask=masks.encode(visible),
         amodal_mask=None if inst.amodal is None else masks.encode(inst.amodal.astype(bool) | visible),
         sorting_face=sorting_face, occlusion_degree=occ, pickable=bool(pickable), keypoints=keypoints,
-        grasp=grasp)
+        sorting_position_px=sort_pos, grasp=grasp)
     return parcel, face.visible
 
 

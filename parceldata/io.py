@@ -27,7 +27,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from parceldata import records
+from parceldata import records, schema
 from parceldata.errors import FormatError, ParcelDataError
 from parceldata.schema import Manifest, Scene
 
@@ -299,7 +299,9 @@ def finished_scene_ids(root: str | Path) -> list[str]:
 
 def load_scene_record(root: str | Path, scene_id: str) -> Scene:
     path = scene_dir(root, scene_id) / SCENE_JSON
-    scene = records.from_dict(Scene, read_json(path), file=str(path), path="scene")
+    data = read_json(path)
+    _check_version(data, path, "scene")
+    scene = records.from_dict(Scene, data, file=str(path), path="scene")
     if scene.scene_id != scene_id:
         raise FormatError(f"scene_id {scene.scene_id!r} does not match its folder {scene_id!r}",
                           file=path, field="scene.scene_id")
@@ -353,7 +355,18 @@ def read_manifest(root: str | Path) -> Manifest:
         raise NotADatasetError(f"{what}: this is not a ParcelData dataset", file=root, hint=_MAKE_ONE)
     if not path.is_file():
         raise NotADatasetError("no dataset.json: this is not a ParcelData dataset", file=root, hint=_MAKE_ONE)
-    return records.from_dict(Manifest, read_json(path), file=str(path), path="dataset")
+    data = read_json(path)
+    _check_version(data, path, "dataset")
+    return records.from_dict(Manifest, data, file=str(path), path="dataset")
+
+
+def _check_version(data: object, path: Path, prefix: str) -> None:
+    """Refuse another format version before the field checks (a version 1 record lacks version 2's
+    fields, and "is missing" would hide the reason)."""
+    if isinstance(data, dict) and "format_version" in data:
+        err = schema.version_error(data["format_version"])
+        if err:
+            raise FormatError(err, file=path, field=f"{prefix}.format_version")
 
 
 class Dataset:

@@ -93,3 +93,50 @@ def bbox_of_mask(mask: np.ndarray) -> tuple[float, float, float, float]:
         return (0.0, 0.0, 0.0, 0.0)
     cols = np.flatnonzero(mask.any(axis=0))
     return (float(cols[0]), float(rows[0]), float(cols[-1] - cols[0] + 1), float(rows[-1] - rows[0] + 1))
+
+
+def rasterize_triangles(uv: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(T, 3, 2) pixel-space triangles -> (H, W) bool mask of pixels whose centre lies inside one.
+
+    Pixel (r, c) has its centre at (u, v) = (c, r). Each triangle is cut by the rows through pixel
+    centres; each cut gives a span of columns, and the spans are summed into a difference array
+    (vectorised over all triangles at once; written here because OpenCV's polygon fill marks every
+    pixel an edge touches, not only those whose centre is inside).
+    """
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 3, 2)
+    mask = np.zeros((height, width), bool)
+    if len(uv) == 0:
+        return mask
+    vmin = np.ceil(uv[:, :, 1].min(axis=1) - 1e-9)
+    vmax = np.floor(uv[:, :, 1].max(axis=1) + 1e-9)
+    r0 = np.clip(vmin, 0, height - 1).astype(np.int64)
+    r1 = np.clip(vmax, 0, height - 1).astype(np.int64)
+    ok = (vmax >= 0) & (vmin <= height - 1) & (r1 >= r0)
+    tri_idx = np.flatnonzero(ok)
+    if tri_idx.size == 0:
+        return mask
+    counts = r1[tri_idx] - r0[tri_idx] + 1
+    t = np.repeat(tri_idx, counts)
+    rows = np.repeat(r0[tri_idx], counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+    y = rows.astype(np.float64)
+    lo = np.full(len(t), np.inf)
+    hi = np.full(len(t), -np.inf)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        pa, pb = uv[t, a], uv[t, b]
+        dv = pb[:, 1] - pa[:, 1]
+        ymin, ymax = np.minimum(pa[:, 1], pb[:, 1]), np.maximum(pa[:, 1], pb[:, 1])
+        cross = (y >= ymin - 1e-9) & (y <= ymax + 1e-9)
+        flat = np.abs(dv) < 1e-12
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = np.where(flat, pa[:, 0], pa[:, 0] + (y - pa[:, 1]) * (pb[:, 0] - pa[:, 0]) / np.where(flat, 1, dv))
+        lo = np.where(cross, np.minimum(lo, x), lo)
+        hi = np.where(cross, np.maximum(hi, x), hi)
+        lo = np.where(cross & flat, np.minimum(lo, np.minimum(pa[:, 0], pb[:, 0])), lo)
+        hi = np.where(cross & flat, np.maximum(hi, np.maximum(pa[:, 0], pb[:, 0])), hi)
+    c0 = np.clip(np.ceil(lo - 1e-9), 0, width).astype(np.int64)
+    c1 = np.clip(np.floor(hi + 1e-9), -1, width - 1).astype(np.int64)
+    keep = np.isfinite(lo) & (c1 >= c0)
+    diff = np.zeros((height, width + 1), np.int32)
+    np.add.at(diff, (rows[keep], c0[keep]), 1)
+    np.add.at(diff, (rows[keep], c1[keep] + 1), -1)
+    return np.cumsum(diff[:, :width], axis=1) > 0

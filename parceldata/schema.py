@@ -1,4 +1,4 @@
-"""The ParcelData on-disk format, version 1, as frozen dataclasses.
+"""The ParcelData on-disk format, version 2 (labels v2), as frozen dataclasses.
 
 ``datasets/README.md`` is the written spec; this module is its executable form. Every record
 converts with :func:`parceldata.records.to_dict` / :func:`parceldata.records.from_dict`, which refuse
@@ -17,7 +17,25 @@ from dataclasses import dataclass, field
 from typing import Any
 
 FORMAT_NAME = "parceldata"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 2 (labels v2, issue 9): ``sorting_position_px``, ``sorting_face.complete_area_px``, the
+grasp frame's x along P1->P2, the bounded keypoint order, faces cut by the image border."""
+
+
+def version_error(version: object) -> str | None:
+    """Why a record of ``format_version`` ``version`` cannot be read (None when it can).
+
+    Version 1 datasets carry labels made under other rules (keypoint order, grasp frame, occlusion of
+    faces cut by the image border) and lack fields version 2 requires, so they are refused with how
+    to make them again rather than read half right.
+    """
+    if version == FORMAT_VERSION:
+        return None
+    if version == 1:
+        return ("format version 1 (labels v1) is no longer read: regenerate the dataset with "
+                "`parceldata generate --out DIR --scenes N ...` or re-import it with `parceldata import ...` "
+                f"(labels v{FORMAT_VERSION}); see datasets/README.md, \"Format versions\"")
+    return f"format_version {version!r} is not supported (this code reads {FORMAT_VERSION})"
 
 CATEGORIES: tuple[str, ...] = ("box", "pouch", "envelope", "bubble_mailer")
 """Category names; COCO ids are their 1-based positions."""
@@ -132,12 +150,15 @@ class SortingFace:
     """The face the suction cup picks from: visible part and complete (amodal) extent."""
 
     visible: Rle
-    complete: Rle | None
+    complete: Rle | None  # the complete face's pixels inside the image
+    complete_area_px: int | None  # the complete face's pixel count incl. any part outside the image; None: unknown
     normal_cam: Vec3 | None = None  # outward unit normal, camera frame
     normal_world: Vec3 | None = None  # outward unit normal, world frame
     source: str = "simulation"  # simulation | annotated | ransac_rect | ransac_hull
 
     def _check(self) -> str | None:
+        if self.complete_area_px is not None and self.complete_area_px < 0:
+            return "'complete_area_px' must be >= 0"
         return _unit_error("normal_cam", self.normal_cam) or _unit_error("normal_world", self.normal_world)
 
 
@@ -183,9 +204,10 @@ class Parcel:
     visible_mask: Rle
     amodal_mask: Rle | None
     sorting_face: SortingFace | None
-    occlusion_degree: float | None  # visible face pixels / complete face pixels (seed 001, 2.3)
+    occlusion_degree: float | None  # visible face pixels / complete face pixels incl. off-image (seed 001, 2.3)
     pickable: bool
     keypoints: tuple[Keypoint, Keypoint, Keypoint, Keypoint] | None
+    sorting_position_px: Vec2 | None  # (u, v) where the diagonals P1-P3 and P2-P4 cross (seed 000, 2.3)
     grasp: Grasp | None
     size_m: Vec3 | None = None
     pose_world: Mat | None = None  # 4x4 T_world_parcel
@@ -223,8 +245,9 @@ class Scene:
     sim: SimInfo | None = None
 
     def _check(self) -> str | None:
-        if self.format_version != FORMAT_VERSION:
-            return f"format_version {self.format_version} is not supported (this code reads {FORMAT_VERSION})"
+        err = version_error(self.format_version)
+        if err:
+            return err
         ids = [p.instance_id for p in self.parcels]
         if len(set(ids)) != len(ids):
             return "parcel instance_ids are not unique"
@@ -261,9 +284,7 @@ class Manifest:
     def _check(self) -> str | None:
         if self.format != FORMAT_NAME:
             return f"'format' is {self.format!r}, expected {FORMAT_NAME!r}"
-        if self.format_version != FORMAT_VERSION:
-            return f"format_version {self.format_version} is not supported (this code reads {FORMAT_VERSION})"
-        return None
+        return version_error(self.format_version)
 
 
 def default_categories() -> tuple[Category, ...]:

@@ -122,27 +122,24 @@ def make_toy_scene(scene_id: str, rng: np.random.Generator, *, size: tuple[int, 
         face_complete = top_b[b]
         face_visible = face_complete & visible
         faces[iid] = face_visible
-        occ = labels.occlusion_degree(face_visible, face_complete)
         T = box.pose()
         hx, hy, hz = np.asarray(box.size) / 2
         corners_w = camera.transform(T, np.array([[-hx, -hy, hz], [hx, -hy, hz], [hx, hy, hz], [-hx, hy, hz]]))
         T_cam_world = camera.invert(T_world_cam)
-        rect_cam = camera.transform(T_cam_world, labels.picking_rectangle_3d(corners_w, rule.picking_rect_scale))
-        uv = labels.order_corners(camera.project(rect_cam, K))
-        kps = labels.keypoints_from_px(uv, face_visible)
+        corners_cam = camera.transform(T_cam_world, corners_w)
+        rect_cam = labels.picking_rectangle_3d(corners_cam, rule.picking_rect_scale)
         normal_w = T[:3, 2]
         normal_cam = camera.rotate(T_cam_world, normal_w)[0]
-        sort_pos = labels.diagonal_intersection(uv)
-        z_face = float(camera.transform(T_cam_world, corners_w)[:, 2].mean())
-        radius = labels.cup_radius_px(K, z_face, rule.cup_diameter_m)
-        if face_visible.any():
-            point_px, clearance = labels.choose_grasp_pixel(face_visible, sort_pos, radius)
-        else:
-            point_px, clearance = (float(sort_pos[0]), float(sort_pos[1])), 0.0
-        long_axis_cam = camera.rotate(T_cam_world, T[:3, 0] if box.size[0] >= box.size[1] else T[:3, 1])[0]
-        grasp = labels.grasp_from_face(point_px, depth_m, K, normal_cam, long_axis_cam)
-        tilt = labels.face_tilt_deg(normal_cam, T_world_cam)
-        pickable = labels.is_pickable(rule, occ, clearance, radius, tilt)
+        # The complete face over the whole image plane: the ray-cast top face inside the image plus
+        # the projected top face's pixels outside it (the same pixel-centre rule).
+        top_uv = camera.project(corners_cam, K)[[0, 1, 2, 0, 2, 3]].reshape(2, 3, 2)
+        off_image = labels.projected_area_px(top_uv, h, w) - int(masks.rasterize_triangles(top_uv, h, w).sum())
+        # The same label pipeline as the generator and the importers (parceldata.labels.face_labels).
+        lab = labels.face_labels(labels.FaceGeometry(
+            visible=face_visible, complete=face_complete, picking_rect_px=camera.project(rect_cam, K),
+            normal_cam=normal_cam, plane=labels.plane_through(corners_cam.mean(axis=0), normal_cam),
+            cup_depth_m=float(corners_cam[:, 2].mean()), depth_m=depth_m,
+            complete_area_px=int(face_complete.sum()) + max(0, off_image)), K, T_world_cam, rule)
         # Support: a listed (visible) box whose top is this box's bottom and whose footprint overlaps it
         # (a straight-down camera, so overlapping amodal masks mean overlapping footprints).
         below = [j + 1 for j, o in enumerate(boxes[:b])
@@ -154,9 +151,11 @@ def make_toy_scene(scene_id: str, rng: np.random.Generator, *, size: tuple[int, 
             instance_id=iid, category="box", bbox=masks.bbox_of_mask(visible), area=int(visible.sum()),
             visible_mask=vis_rle, amodal_mask=masks.encode(amodal),
             sorting_face=SortingFace(visible=masks.encode(face_visible), complete=masks.encode(face_complete),
+                                     complete_area_px=lab.complete_area_px,
                                      normal_cam=tuple(float(x) for x in normal_cam),
                                      normal_world=tuple(float(x) for x in normal_w), source="simulation"),
-            occlusion_degree=occ, pickable=pickable, keypoints=kps, grasp=grasp,
+            occlusion_degree=lab.occlusion_degree, pickable=lab.pickable, keypoints=lab.keypoints,
+            sorting_position_px=lab.sorting_position_px, grasp=lab.grasp,
             size_m=tuple(float(s) for s in box.size), pose_world=tuple(tuple(float(x) for x in r) for r in T),
             support=tuple(below) if below else (0,)))
     regions = labels.regions_map(instances, faces)

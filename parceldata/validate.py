@@ -29,6 +29,7 @@ from parceldata.schema import (
 
 POINT_CAM_TOL_M = 0.002  # grasp point_cam vs back-projected clean depth (issue 3: within 2 mm)
 RATIO_TOL = 1e-6
+SORTING_POSITION_TOL_PX = 1.0  # sorting_position_px vs the crossing of the keypoints' diagonals
 
 
 @dataclass(frozen=True)
@@ -251,19 +252,49 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
             if complete is not None and face_vis is not None and (face_vis & ~complete).any():
                 report.add(sid, f"{f}.sorting_face.visible", f"{int((face_vis & ~complete).sum())} pixels lie "
                                                              "outside the complete face")
+        area = p.sorting_face.complete_area_px
+        if complete is not None and area is not None:
+            inside = int(complete.sum())
+            if area < inside:
+                report.add(sid, f"{f}.sorting_face.complete_area_px", f"is {area} but the complete face has "
+                                                                     f"{inside} pixels inside the image alone")
+            elif area != inside and not labels.touches_border(complete):
+                report.add(sid, f"{f}.sorting_face.complete_area_px",
+                           f"is {area} but the complete face ({inside} pixels) does not reach the image border, "
+                           "so nothing of it lies outside")
         if p.occlusion_degree is None:
             pass  # counted by _count_absent
         elif complete is not None and face_vis is not None:
-            expect = labels.occlusion_degree(face_vis, complete)
+            if area is None and labels.touches_border(complete):
+                report.add(sid, f"{f}.occlusion_degree", "is set but the complete face touches the image border "
+                                                         "and complete_area_px is null: its extent is unknown")
+            expect = labels.occlusion_degree(face_vis, complete, area)
             if abs(expect - p.occlusion_degree) > RATIO_TOL:
-                report.add(sid, f"{f}.occlusion_degree", f"is {p.occlusion_degree:.6f} but visible/complete face "
-                                                         f"pixels give {expect:.6f}")
+                report.add(sid, f"{f}.occlusion_degree", f"is {p.occlusion_degree:.6f} but visible face pixels / "
+                                                         f"complete face pixels (off-image part included) give "
+                                                         f"{expect:.6f}")
     if p.keypoints is None:
         pass  # counted by _count_absent
     else:
         for k, kp in enumerate(p.keypoints):
             if kp.visibility and not (-0.5 <= kp.u <= w - 0.5 and -0.5 <= kp.v <= h - 0.5):
                 report.add(sid, f"{f}.keypoints[{k}]", f"({kp.u:.1f}, {kp.v:.1f}) lies outside the {w}x{h} image")
+        kp_uv = np.array([[kp.u, kp.v] for kp in p.keypoints])
+        if p.sorting_position_px is None:
+            report.add(sid, f"{f}.sorting_position_px", "is null but the parcel has keypoints")
+        else:
+            cross = labels.diagonal_intersection(kp_uv)
+            off = float(np.hypot(*(np.asarray(p.sorting_position_px) - cross)))
+            if off > SORTING_POSITION_TOL_PX:
+                report.add(sid, f"{f}.sorting_position_px", f"{list(p.sorting_position_px)} is {off:.2f} px from "
+                                                            f"the crossing of the keypoints' diagonals "
+                                                            f"[{cross[0]:.2f}, {cross[1]:.2f}]")
+        order = labels.corner_order(kp_uv)
+        x, y = kp_uv[:, 0], kp_uv[:, 1]
+        quad_area = 0.5 * abs(float(x @ np.roll(y, -1) - y @ np.roll(x, -1)))
+        if quad_area > 1e-6 and order.tolist() != [0, 1, 2, 3]:
+            report.add(sid, f"{f}.keypoints", f"are not in the P1..P4 order of datasets/README.md "
+                                              f"(\"Keypoint order\"): that order is {order.tolist()}")
     if p.grasp is None:
         pass  # counted by _count_absent
     else:

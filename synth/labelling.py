@@ -23,6 +23,7 @@ from parceldata.synth.spec import SceneSpec
 
 from parceldata import camera, labels, masks
 from parceldata.labels import PickRule
+from parceldata.masks import rasterize_triangles  # noqa: F401  (moved to the core; re-exported)
 from parceldata.schema import Parcel, SortingFace
 
 
@@ -32,53 +33,6 @@ class FaceInfo:
 
     region: int
     normal_world: np.ndarray  # (3,)
-
-
-def rasterize_triangles(uv: np.ndarray, height: int, width: int) -> np.ndarray:
-    """(T, 3, 2) pixel-space triangles -> (H, W) bool mask of pixels whose centre lies inside one.
-
-    Pixel (r, c) has its centre at (u, v) = (c, r). Each triangle is cut by the rows through pixel
-    centres; each cut gives a span of columns, and the spans are summed into a difference array
-    (vectorised over all triangles at once; written here because OpenCV's polygon fill marks every
-    pixel an edge touches, not only those whose centre is inside).
-    """
-    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 3, 2)
-    mask = np.zeros((height, width), bool)
-    if len(uv) == 0:
-        return mask
-    vmin = np.ceil(uv[:, :, 1].min(axis=1) - 1e-9)
-    vmax = np.floor(uv[:, :, 1].max(axis=1) + 1e-9)
-    r0 = np.clip(vmin, 0, height - 1).astype(np.int64)
-    r1 = np.clip(vmax, 0, height - 1).astype(np.int64)
-    ok = (vmax >= 0) & (vmin <= height - 1) & (r1 >= r0)
-    tri_idx = np.flatnonzero(ok)
-    if tri_idx.size == 0:
-        return mask
-    counts = r1[tri_idx] - r0[tri_idx] + 1
-    t = np.repeat(tri_idx, counts)
-    rows = np.repeat(r0[tri_idx], counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
-    y = rows.astype(np.float64)
-    lo = np.full(len(t), np.inf)
-    hi = np.full(len(t), -np.inf)
-    for a, b in ((0, 1), (1, 2), (2, 0)):
-        pa, pb = uv[t, a], uv[t, b]
-        dv = pb[:, 1] - pa[:, 1]
-        ymin, ymax = np.minimum(pa[:, 1], pb[:, 1]), np.maximum(pa[:, 1], pb[:, 1])
-        cross = (y >= ymin - 1e-9) & (y <= ymax + 1e-9)
-        flat = np.abs(dv) < 1e-12
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = np.where(flat, pa[:, 0], pa[:, 0] + (y - pa[:, 1]) * (pb[:, 0] - pa[:, 0]) / np.where(flat, 1, dv))
-        lo = np.where(cross, np.minimum(lo, x), lo)
-        hi = np.where(cross, np.maximum(hi, x), hi)
-        lo = np.where(cross & flat, np.minimum(lo, np.minimum(pa[:, 0], pb[:, 0])), lo)
-        hi = np.where(cross & flat, np.maximum(hi, np.maximum(pa[:, 0], pb[:, 0])), hi)
-    c0 = np.clip(np.ceil(lo - 1e-9), 0, width).astype(np.int64)
-    c1 = np.clip(np.floor(hi + 1e-9), -1, width - 1).astype(np.int64)
-    keep = np.isfinite(lo) & (c1 >= c0)
-    diff = np.zeros((height, width + 1), np.int32)
-    np.add.at(diff, (rows[keep], c0[keep]), 1)
-    np.add.at(diff, (rows[keep], c1[keep] + 1), -1)
-    return np.cumsum(diff[:, :width], axis=1) > 0
 
 
 def sorting_face_region(geo: assets.ParcelGeometry, T_world_parcel: np.ndarray) -> int:
@@ -118,16 +72,19 @@ def label_parcels(spec: SceneSpec, poses: dict[int, np.ndarray], instances: np.n
         n_local = geo.outward_normal(region)
         normal_world = T[:3, :3] @ n_local
         normal_cam = T_cp[:3, :3] @ n_local
-        complete = rasterize_triangles(_project_tris(geo.face_triangles(region), T_cp, K), H, W)
-        rect_local, long_local = geo.face_rectangle(region)
+        face_tris = _project_tris(geo.face_triangles(region), T_cp, K)
+        complete = rasterize_triangles(face_tris, H, W)
+        rect_local, _ = geo.face_rectangle(region)
         centre_cam = camera.transform(T_cp, rect_local.mean(axis=0)[None])[0]
         front = float(normal_cam @ centre_cam) < 0  # the face turns towards the camera
         face_vis = (visible & complete) if front else np.zeros_like(visible)
-        # Keypoints: corners of the central picking rectangle on the mesh surface, projected.
+        # Keypoints: corners of the central picking rectangle on the mesh surface, projected. The
+        # exact face plane (through the picking rectangle's centre) carries P1->P2 for the grasp x axis.
         pick_cam = camera.transform(T_cp, geo.picking_rectangle(region, rule.picking_rect_scale))
         lab = labels.face_labels(labels.FaceGeometry(
             visible=face_vis, complete=complete, picking_rect_px=camera.project(pick_cam, K), normal_cam=normal_cam,
-            long_axis_cam=T_cp[:3, :3] @ long_local, cup_depth_m=float(centre_cam[2]), depth_m=depth_clean_m),
+            plane=labels.plane_through(pick_cam.mean(axis=0), normal_cam), cup_depth_m=float(centre_cam[2]),
+            depth_m=depth_clean_m, complete_area_px=labels.projected_area_px(face_tris, H, W)),
             K, T_world_cam, rule)
         faces_visible[iid] = face_vis
         info[iid] = FaceInfo(region=region, normal_world=normal_world)
@@ -135,9 +92,11 @@ def label_parcels(spec: SceneSpec, poses: dict[int, np.ndarray], instances: np.n
             instance_id=iid, category=ps.category, bbox=masks.bbox_of_mask(visible), area=int(visible.sum()),
             visible_mask=masks.encode(visible), amodal_mask=masks.encode(amodal),
             sorting_face=SortingFace(visible=masks.encode(face_vis), complete=masks.encode(complete),
+                                     complete_area_px=lab.complete_area_px,
                                      normal_cam=_unit(normal_cam), normal_world=_unit(normal_world),
                                      source="simulation"),
-            occlusion_degree=lab.occlusion_degree, pickable=lab.pickable, keypoints=lab.keypoints, grasp=lab.grasp,
+            occlusion_degree=lab.occlusion_degree, pickable=lab.pickable, keypoints=lab.keypoints,
+            sorting_position_px=lab.sorting_position_px, grasp=lab.grasp,
             size_m=tuple(float(x) for x in geo.size_m), pose_world=_mat(T), support=supports.get(iid, ())))
     regions = labels.regions_map(instances, faces_visible)
     return parcels, regions, info
