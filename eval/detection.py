@@ -47,6 +47,29 @@ def box_iou_xywh(dt: np.ndarray, gt: np.ndarray, gt_crowd: np.ndarray | None = N
     return np.asarray(mask_utils.iou(dt, gt, crowd), dtype=np.float64).reshape(len(dt), len(gt))
 
 
+def _rle(seg: Any, h: int, w: int) -> dict[str, Any]:
+    """A COCO segmentation (compressed RLE with str or bytes counts, uncompressed RLE, or polygons)
+    as one compressed RLE, as pycocotools' ``COCO.annToRLE`` does."""
+    if isinstance(seg, list):
+        return mask_utils.merge(mask_utils.frPyObjects(seg, h, w))
+    if isinstance(seg, dict) and isinstance(seg.get("counts"), list):
+        return mask_utils.frPyObjects(seg, h, w)
+    counts = seg["counts"]
+    return {"size": list(seg["size"]), "counts": counts.encode("ascii") if isinstance(counts, str) else counts}
+
+
+def mask_iou(dt_segs: list[Any], gt_segs: list[Any], h: int, w: int,
+             gt_crowd: np.ndarray | None = None) -> np.ndarray:
+    """(D, G) mask IoU of COCO segmentations on an ``h`` x ``w`` image, by pycocotools ``maskUtils.iou``
+    (for a crowd ground truth: intersection over the detection's area, as in COCO)."""
+    if len(dt_segs) == 0 or len(gt_segs) == 0:
+        return np.zeros((len(dt_segs), len(gt_segs)))
+    crowd = np.zeros(len(gt_segs), np.uint8) if gt_crowd is None else np.asarray(gt_crowd, np.uint8)
+    d = [_rle(s, h, w) for s in dt_segs]
+    g = [_rle(s, h, w) for s in gt_segs]
+    return np.asarray(mask_utils.iou(d, g, crowd), dtype=np.float64).reshape(len(d), len(g))
+
+
 def greedy_match(
     iou: np.ndarray, scores: np.ndarray, iou_threshold: float, gt_crowd: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -93,11 +116,17 @@ def match_coco(
     *,
     iou_threshold: float = 0.5,
     score_threshold: float = 0.0,
+    iou_type: str = "bbox",
 ) -> Matches:
-    """Greedy box matching of COCO ``results`` against the COCO dict ``gt``, per image and category.
+    """Greedy matching of COCO ``results`` against the COCO dict ``gt``, per image and category, by box
+    IoU (``iou_type="bbox"``) or mask IoU (``"segm"``).
 
-    Results with a score below ``score_threshold`` are dropped first. Every result needs a ``bbox``.
+    Results with a score below ``score_threshold`` are dropped first. Every result needs a ``bbox``;
+    with ``"segm"`` every result and ground truth needs a ``segmentation``.
     """
+    if iou_type not in ("bbox", "segm"):
+        raise ValueError(f"iou_type must be 'bbox' or 'segm', got {iou_type!r}")
+    sizes = {int(i["id"]): (int(i["height"]), int(i["width"])) for i in gt.get("images", [])}
     gt_by: dict[tuple[int, int], list[int]] = defaultdict(list)
     for k, a in enumerate(gt["annotations"]):
         gt_by[(a["image_id"], a["category_id"])].append(k)
@@ -113,7 +142,13 @@ def match_coco(
         crowd = np.array([bool(gt["annotations"][k].get("iscrowd", 0)) for k in g_idx], bool)
         d_boxes = np.array([results[k]["bbox"] for k in d_idx], np.float64).reshape(-1, 4)
         s = np.array([results[k]["score"] for k in d_idx], np.float64)
-        to_gt, ignored = greedy_match(box_iou_xywh(d_boxes, g_boxes, crowd), s, iou_threshold, crowd)
+        if iou_type == "segm":
+            h, w = sizes[int(key[0])]
+            iou = mask_iou([results[k]["segmentation"] for k in d_idx],
+                           [gt["annotations"][k]["segmentation"] for k in g_idx], h, w, crowd)
+        else:
+            iou = box_iou_xywh(d_boxes, g_boxes, crowd)
+        to_gt, ignored = greedy_match(iou, s, iou_threshold, crowd)
         for i, k in enumerate(d_idx):
             if ignored[i]:
                 continue
@@ -169,14 +204,16 @@ def detection_metrics(
     *,
     score_threshold: float = 0.5,
     iou_threshold: float = 0.5,
+    iou_type: str = "bbox",
 ) -> dict[str, float | None]:
-    """Precision, recall and F1 at ``score_threshold`` and ``iou_threshold``, and ROC AUC over all scores.
+    """Precision, recall and F1 at ``score_threshold`` and ``iou_threshold``, and ROC AUC over all scores,
+    matching by box IoU or, with ``iou_type="segm"``, mask IoU.
 
     The AUC uses every detection (no score threshold): it measures the ranking, not one operating point.
     """
-    m = match_coco(gt, results, iou_threshold=iou_threshold, score_threshold=score_threshold)
+    m = match_coco(gt, results, iou_threshold=iou_threshold, score_threshold=score_threshold, iou_type=iou_type)
     tp = int(m.dt_matched.sum())
     out = precision_recall_f1(tp, int((~m.dt_matched).sum()), m.n_gt - tp)
-    all_m = match_coco(gt, results, iou_threshold=iou_threshold, score_threshold=-np.inf)
+    all_m = match_coco(gt, results, iou_threshold=iou_threshold, score_threshold=-np.inf, iou_type=iou_type)
     out["ROC_AUC"] = roc_auc(all_m.dt_matched, all_m.dt_scores)
     return out

@@ -11,10 +11,21 @@ one of these per predictions file and combines the runs (:func:`combine_runs`):
 A pick log or a latency record needs no ground truth and may be scored alone. The files are read by
 :mod:`parceldata.formats` (predictions, pick logs, latency records).
 
-Predictions are matched to ground truth for the per-parcel metrics (keypoint NME, grasp position and
-pose, occlusion degree) greedily by score, at box IoU >= 0.5, per image and category (COCO's rule,
-:func:`parceldata.eval.detection.greedy_match`), among predictions scoring at least the score threshold.
-Metrics that cannot apply are left out, with the reason in ``skipped``.
+Predictions are matched to ground truth for the per-parcel metrics (keypoint NME, sorting position,
+grasp point and pose, occlusion degree) greedily by score, at IoU >= 0.5 (box IoU, or mask IoU with
+``iou_type="segm"``), per image and category (COCO's rule, :func:`parceldata.eval.detection.greedy_match`),
+among predictions scoring at least the score threshold. Metrics that cannot apply are left out, with
+the reason in ``skipped``.
+
+Which reference each metric uses (datasets/README.md, "Metrics and their references"):
+- ``position_mae_px`` / ``position_mae_mm``: the predicted sorting position (its ``sorting_position_px``,
+  else the crossing of its keypoints' diagonals, else its grasp point: seed 001's route, where the
+  region's centre is both) against the true ``sorting_position_px``; in mm both pixels are lifted onto
+  the true face plane (through the true grasp point, along the true normal).
+- ``grasp_point_mae_px`` / ``grasp_point_mae_mm``: the predicted grasp point (where the cup goes)
+  against the true ``grasp.point_px`` / ``grasp.point_cam``.
+- ``ransac_position_mae_*`` (seed 001 Table 5): the centre of the RANSAC inliers of the predicted
+  region against the true sorting position, in mm on the true face plane.
 """
 
 from __future__ import annotations
@@ -31,7 +42,7 @@ from parceldata.eval import coco as coco_metrics_mod
 from parceldata.eval import detection, grasp, keypoints, regions, stability, top1
 from pycocotools import mask as mask_utils
 
-from parceldata import camera, io
+from parceldata import camera, io, labels
 from parceldata.errors import ConfigError, FormatError
 from parceldata.formats import latency as latency_record
 from parceldata.formats import picklog, predictions
@@ -116,6 +127,8 @@ def gt_as_predictions(gt: dict[str, Any]) -> list[dict[str, Any]]:
             r["segmentation"] = dict(a["segmentation"])
         if a.get("num_keypoints"):
             r["keypoints"] = list(a["keypoints"])
+        if a.get("sorting_position_px") is not None:
+            r["sorting_position_px"] = list(a["sorting_position_px"])
         g = a.get("grasp")
         if g and g.get("point_px") is not None:
             r["grasp"] = {"point_px": list(g["point_px"])}
@@ -157,7 +170,8 @@ def detection_block(
             _coco_block(gt_coco, preds, "segm", "segm_", res)
         else:
             res.skipped["segm_AP..segm_ARl"] = "the predictions carry no masks"
-    pr = detection.detection_metrics(gt, preds, score_threshold=score_threshold, iou_threshold=0.5)
+    pr = detection.detection_metrics(gt, preds, score_threshold=score_threshold, iou_threshold=0.5,
+                                     iou_type=iou_type)
     why = {
         "precision": "no detection at or above the score threshold",
         "recall": "no ground-truth object",
@@ -179,16 +193,21 @@ def instance_block(
     score_threshold: float,
     res: EvalResult,
     depth_of: Callable[[int], tuple[np.ndarray, np.ndarray] | None] | None = None,
+    iou_type: str = "bbox",
 ) -> None:
-    """Keypoint NME, grasp position (px, mm) and pose MAE, occlusion MAE over matched pairs.
+    """Keypoint NME, sorting position (px, mm), grasp point (px, mm) and pose MAE, occlusion MAE over
+    matched pairs (module docstring: which reference each uses).
 
     ``depth_of(image_id)`` gives ``(depth_m, K)`` to lift a predicted grasp pixel without ``point_cam``.
     """
-    m = detection.match_coco(gt, preds, iou_threshold=0.5, score_threshold=score_threshold)
+    m = detection.match_coco(gt, preds, iou_threshold=0.5, score_threshold=score_threshold, iou_type=iou_type)
     anns = gt["annotations"]
+    K_of = {int(i["id"]): np.asarray(i["camera"]["K"], np.float64) for i in gt["images"]
+            if isinstance(i.get("camera"), dict) and i["camera"].get("K") is not None}
     res.counts["matched"] = len(m.pairs)
     kp_p, kp_g, kp_v, kp_n = [], [], [], []
     px_p, px_g, mm_p, mm_g, n_p, n_g, od_p, od_g = [], [], [], [], [], [], [], []
+    sp_p, sp_g, spmm_p, spmm_g = [], [], [], []
     no_depth = 0
     for ri, gi in m.pairs:
         p, a = preds[ri], anns[gi]
@@ -202,6 +221,17 @@ def instance_block(
                 kp_v.append(g[:, 2])
                 kp_n.append(diag)
         pg, ag = p.get("grasp"), a.get("grasp")
+        sp = predicted_sorting_position(p)
+        if sp is not None and a.get("sorting_position_px") is not None:
+            sp_p.append(sp)
+            sp_g.append(a["sorting_position_px"])
+            K = K_of.get(int(a["image_id"]))
+            if K is not None and ag and ag.get("point_cam") is not None and ag.get("normal_cam") is not None:
+                plane = _plane(ag["point_cam"], ag["normal_cam"])
+                both = camera.intersect_plane(np.array([sp, a["sorting_position_px"]], np.float64), K, plane)
+                if np.isfinite(both).all():
+                    spmm_p.append(both[0])
+                    spmm_g.append(both[1])
         if pg and ag and ag.get("point_px") is not None:
             px_p.append(pg["point_px"])
             px_g.append(ag["point_px"])
@@ -230,17 +260,32 @@ def instance_block(
         res.counts["NME_pairs"] = len(kp_p)
     else:
         res.skipped["NME"] = "no matched prediction with keypoints against ground truth with keypoints"
-    if px_p:
-        res.metrics["position_mae_px"] = grasp.mae(grasp.position_errors_px(np.array(px_p), np.array(px_g)))
-        res.counts["grasp_pairs"] = len(px_p)
+    if sp_p:
+        res.metrics["position_mae_px"] = grasp.mae(grasp.position_errors_px(np.array(sp_p), np.array(sp_g)))
+        res.counts["position_pairs"] = len(sp_p)
     else:
         res.skipped["position_mae_px"] = (
+            "no matched prediction with a sorting position (sorting_position_px, keypoints or a grasp) "
+            "against ground truth with a sorting_position_px"
+        )
+    if spmm_p:
+        res.metrics["position_mae_mm"] = grasp.mae(grasp.position_errors_mm(np.array(spmm_p), np.array(spmm_g)))
+    else:
+        res.skipped["position_mae_mm"] = (
+            "no pair with a true face plane (grasp point_cam and normal_cam) and camera intrinsics to "
+            "lift the sorting positions onto"
+        )
+    if px_p:
+        res.metrics["grasp_point_mae_px"] = grasp.mae(grasp.position_errors_px(np.array(px_p), np.array(px_g)))
+        res.counts["grasp_pairs"] = len(px_p)
+    else:
+        res.skipped["grasp_point_mae_px"] = (
             "no matched prediction with a grasp against ground truth with a grasp"
         )
     if mm_p:
-        res.metrics["position_mae_mm"] = grasp.mae(grasp.position_errors_mm(np.array(mm_p), np.array(mm_g)))
+        res.metrics["grasp_point_mae_mm"] = grasp.mae(grasp.position_errors_mm(np.array(mm_p), np.array(mm_g)))
     else:
-        res.skipped["position_mae_mm"] = (
+        res.skipped["grasp_point_mae_mm"] = (
             "no 3-D pair: the ground truth has no point_cam, or the prediction "
             "has no point_cam and there is no depth to lift it"
         )
@@ -256,6 +301,24 @@ def instance_block(
         res.metrics["occlusion_mae"] = grasp.mae(grasp.abs_errors(np.array(od_p), np.array(od_g)))
     else:
         res.skipped["occlusion_mae"] = "no matched pair with both a predicted and a true occlusion_degree"
+
+
+def predicted_sorting_position(p: dict[str, Any]) -> list[float] | None:
+    """A prediction's sorting position: its ``sorting_position_px``, else the crossing of its
+    keypoints' diagonals (seed 000), else its grasp point (seed 001: the region's centre), else None."""
+    if p.get("sorting_position_px") is not None:
+        return [float(x) for x in p["sorting_position_px"]]
+    if p.get("keypoints") is not None:
+        kp = np.reshape(np.asarray(p["keypoints"], np.float64), (-1, 3))[:, :2]
+        return [float(x) for x in labels.diagonal_intersection(kp)]
+    g = p.get("grasp")
+    if g and g.get("point_px") is not None:
+        return [float(x) for x in g["point_px"]]
+    return None
+
+
+def _plane(point_cam: Any, normal_cam: Any) -> Any:
+    return labels.plane_through(np.asarray(point_cam, np.float64), np.asarray(normal_cam, np.float64))
 
 
 def regions_block(pairs: Any, res: EvalResult) -> None:
@@ -302,8 +365,11 @@ def region_grasp_errors(
     For every true parcel with a grasp point and normal, its region is the predicted pickable pixels
     (class 1) inside its visible instance mask: the association is by the true instance, so the
     errors measure the segmentation + RANSAC pose alone, not detection. ``depth_m`` (H, W) metres is
-    the sensor-like depth. Returns ``({"px": [...], "mm": [...], "rad": [...]}, n_without_pose)``;
-    a parcel whose region has fewer than ``min_points`` depth points counts as without pose.
+    the sensor-like depth. The position (the inliers' centre, projected, and in 3-D) is scored
+    against the true sorting position (``sorting_position_px``; lifted onto the true face plane for
+    mm), the normal against the true grasp normal. Returns
+    ``({"px": [...], "mm": [...], "rad": [...]}, n_without_pose)``; a parcel whose region has fewer
+    than ``min_points`` depth points counts as without pose.
     """
     out: dict[str, list[float]] = {"px": [], "mm": [], "rad": []}
     failed = 0
@@ -320,8 +386,12 @@ def region_grasp_errors(
         except ValueError:
             failed += 1
             continue
-        out["px"].append(float(np.hypot(pose.point_px[0] - g.point_px[0], pose.point_px[1] - g.point_px[1])))
-        out["mm"].append(float(grasp.position_errors_mm(pose.position_cam, np.asarray(g.point_cam))[0]))
+        ref_px = p.sorting_position_px if p.sorting_position_px is not None else g.point_px
+        ref_cam = camera.intersect_plane(np.asarray([ref_px], np.float64), K, _plane(g.point_cam, g.normal_cam))[0]
+        if not np.isfinite(ref_cam).all():
+            ref_cam = np.asarray(g.point_cam)
+        out["px"].append(float(np.hypot(pose.point_px[0] - ref_px[0], pose.point_px[1] - ref_px[1])))
+        out["mm"].append(float(grasp.position_errors_mm(pose.position_cam, ref_cam)[0]))
         out["rad"].append(float(grasp.normal_angle_errors_rad(pose.normal_cam, np.asarray(g.normal_cam))[0]))
     return out, failed
 
@@ -383,7 +453,7 @@ def evaluate_coco_file(
     res = EvalResult()
     detection_block(gt, preds, iou_type, score_threshold, res)
     if any(("grasp" in a or "keypoints" in a or "occlusion_degree" in a) for a in gt["annotations"]):
-        instance_block(gt, preds, score_threshold, res)
+        instance_block(gt, preds, score_threshold, res, iou_type=iou_type)
     return res
 
 
@@ -436,7 +506,7 @@ def evaluate_dataset(
                 return None
             return camera.depth_png_to_metres(d, scene.camera.depth_scale), np.asarray(scene.camera.K)
 
-        instance_block(gt, preds, score_threshold, res, depth_of=depth_of)
+        instance_block(gt, preds, score_threshold, res, depth_of=depth_of, iou_type=iou_type)
     else:
         res.skipped["AP..ARl, NME, grasp, occlusion"] = "no --pred file given"
     if regions_dir is not None:

@@ -79,7 +79,8 @@ def test_grasp_lifted_from_depth_without_point_cam(toy, tmp_path):
         p["occlusion_degree"] = od - 0.1 if od >= 0.1 else od + 0.1  # every one off by exactly 0.1
     res = ev.evaluate_dataset(root, write_json(tmp_path / "p.json", preds))
     # lifted with the clean depth PNG (1 mm steps): sub-millimetre, not exactly 0
-    assert res.metrics["position_mae_mm"] < 0.6
+    assert res.metrics["grasp_point_mae_mm"] < 0.6
+    assert res.metrics["position_mae_mm"] == pytest.approx(0.0, abs=1e-9)
     assert res.metrics["occlusion_mae"] == pytest.approx(0.1)
 
 
@@ -89,7 +90,31 @@ def test_shifted_predictions_give_the_expected_errors(toy, tmp_path):
     for p in preds:
         p["grasp"]["point_px"] = [p["grasp"]["point_px"][0] + 3, p["grasp"]["point_px"][1] + 4]
     res = ev.evaluate_dataset(root, write_json(tmp_path / "p.json", preds))
-    assert res.metrics["position_mae_px"] == pytest.approx(5.0)
+    # labels v2: the grasp point (where the cup goes) and the sorting position are scored apart
+    assert res.metrics["grasp_point_mae_px"] == pytest.approx(5.0)
+    assert res.metrics["position_mae_px"] == pytest.approx(0.0)
+    for p in preds:
+        p["sorting_position_px"] = [p["sorting_position_px"][0] - 6, p["sorting_position_px"][1] + 8]
+    res = ev.evaluate_dataset(root, write_json(tmp_path / "p.json", preds))
+    assert res.metrics["position_mae_px"] == pytest.approx(10.0)
+    # Without sorting_position_px the crossing of the predicted keypoints' diagonals stands in.
+    for p in preds:
+        del p["sorting_position_px"]
+        kp = np.reshape(p["keypoints"], (-1, 3))
+        kp[:, 0] += 2.0
+        p["keypoints"] = kp.ravel().tolist()
+    res = ev.evaluate_dataset(root, write_json(tmp_path / "p.json", preds))
+    assert res.metrics["position_mae_px"] == pytest.approx(2.0)
+    # In mm: on the true face plane. The toy camera looks straight down at level top faces, so a
+    # 2 px shift is 2 * z / fx metres at the face's depth.
+    scenes = io.Dataset(root)
+    expect = []
+    for a in gt["annotations"]:
+        z = a["grasp"]["point_cam"][2]
+        fx = next(i for i in gt["images"] if i["id"] == a["image_id"])["camera"]["K"][0][0]
+        expect.append(2.0 * z / fx * 1000.0)
+    assert scenes.manifest.format_version == 2
+    assert res.metrics["position_mae_mm"] == pytest.approx(np.mean(expect), rel=1e-6)
 
 
 def test_empty_predictions_score_zero(toy, tmp_path):
@@ -192,7 +217,7 @@ def test_pick_log_and_runs(toy, tmp_path):
     p1 = ev.gt_as_predictions(gt)
     p2 = ev.gt_as_predictions(gt)
     for p in p2:
-        p["grasp"]["point_px"] = [p["grasp"]["point_px"][0] + 2, p["grasp"]["point_px"][1]]
+        p["sorting_position_px"] = [p["sorting_position_px"][0] + 2, p["sorting_position_px"][1]]
     out = tmp_path / "m.json"
     assert (
         main(

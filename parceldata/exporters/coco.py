@@ -2,11 +2,11 @@
 
 Standard COCO instances JSON that pycocotools loads, plus the fields other tools and checks read:
 ``images[].{depth_file, regions_file, scene_id, camera}`` and ``annotations[].{instance_id,
-amodal_segmentation, sorting_face, occlusion_degree, pickable, keypoints, num_keypoints, grasp,
-pose_world, size_m}``. Image ids are 1-based positions in the whole dataset's scene order
-(train, val, test), whatever split is exported, and annotation ids 1..M in export order; parcels
-with no visible pixel are left out (COCO has no use for an annotation of area 0) and counted in the
-summary.
+amodal_segmentation, sorting_face (visible, complete, complete_area_px), occlusion_degree, pickable,
+keypoints, num_keypoints, sorting_position_px, grasp, pose_world, size_m}``. Image ids are 1-based
+positions in the whole dataset's scene order (train, val, test), whatever split is exported, and
+annotation ids 1..M in export order; parcels with no visible pixel are left out (COCO has no use for
+an annotation of area 0) and counted in the summary.
 """
 
 from __future__ import annotations
@@ -67,9 +67,11 @@ def annotation_json(ann_id: int, image_id: int, p: Parcel) -> dict[str, Any]:
         "amodal_segmentation": None if p.amodal_mask is None else masks.to_json(p.amodal_mask),
         "sorting_face": None if face is None else {
             "visible": masks.to_json(face.visible),
-            "complete": None if face.complete is None else masks.to_json(face.complete)},
+            "complete": None if face.complete is None else masks.to_json(face.complete),
+            "complete_area_px": face.complete_area_px},
         "occlusion_degree": p.occlusion_degree, "pickable": p.pickable,
         "keypoints": kps, "num_keypoints": n_kp,
+        "sorting_position_px": None if p.sorting_position_px is None else list(p.sorting_position_px),
         "grasp": None if g is None else {
             "point_px": list(g.point_px), "point_cam": None if g.point_cam is None else list(g.point_cam),
             "normal_cam": None if g.normal_cam is None else list(g.normal_cam),

@@ -8,6 +8,7 @@ A results file is a JSON list; each entry is one detected parcel::
      "bbox": [x, y, w, h]?,                      # pixels, COCO (pixel edges)
      "segmentation": {"size": [h, w], "counts": str}?,   # COCO compressed RLE of the visible mask
      "keypoints": [u1, v1, s1, ..., u4, v4, s4]?,  # P1..P4, pixels (OpenCV centres); s in {0, 1, 2}
+     "sorting_position_px": [u, v]?,             # the sorting position (default: the keypoints' diagonals' crossing)
      "grasp": {"point_px": [u, v], "normal_cam": [x, y, z], "point_cam": [x, y, z]?}?,
      "occlusion_degree": float in [0, 1]?}
 
@@ -32,7 +33,7 @@ from parceldata.errors import FormatError
 from parceldata.masks import rle_run_lengths
 
 REQUIRED = ("image_id", "category_id", "score")
-OPTIONAL = ("bbox", "segmentation", "keypoints", "grasp", "occlusion_degree")
+OPTIONAL = ("bbox", "segmentation", "keypoints", "sorting_position_px", "grasp", "occlusion_degree")
 GRASP_KEYS = ("point_px", "normal_cam", "point_cam")
 N_KEYPOINTS = 4
 REGION_VALUES = (0, 1, 2)
@@ -138,6 +139,8 @@ def validate_predictions(
             if any(v not in (0.0, 1.0, 2.0) for v in kp[2::3]):
                 raise e.fail("keypoints", "every third value (visibility) must be 0, 1 or 2")
             r["keypoints"] = kp
+        if "sorting_position_px" in entry:
+            r["sorting_position_px"] = e.numbers(entry["sorting_position_px"], "sorting_position_px", 2)
         if "grasp" in entry:
             r["grasp"] = _check_grasp(e, entry["grasp"])
         if "occlusion_degree" in entry:
