@@ -170,7 +170,8 @@ class KeypointPoseDataset(_SceneDataset):
     """One item per parcel with keypoints: a square crop around its box, resized to ``crop_size``.
 
     Target: ``keypoints`` (4, 2) float32 in crop pixels, ``visibility`` (4,), ``normal_cam`` (3,),
-    ``euler_deg`` (3,), ``grasp_px`` (2,) in crop pixels, and ``crop_box`` (4,) xyxy in the image.
+    ``euler_deg`` (3,), ``grasp_px`` (2,) and ``sorting_px`` (2,, the sorting position) in crop pixels,
+    and ``crop_box`` (4,) xyxy in the image.
     Parcels without keypoints, or without a grasp normal, are skipped.
     """
 
@@ -210,12 +211,15 @@ class KeypointPoseDataset(_SceneDataset):
         kp = np.array([(k.u, k.v) for k in p.keypoints], np.float64)
         kp_crop = kp @ M_centre[:, :2].T + M_centre[:, 2]
         g = np.asarray(p.grasp.point_px, np.float64) @ M_centre[:, :2].T + M_centre[:, 2]
+        sp = p.sorting_position_px if p.sorting_position_px is not None else labels.diagonal_intersection(kp)
+        sp = np.asarray(sp, np.float64) @ M_centre[:, :2].T + M_centre[:, 2]
         target = {
             "keypoints": torch.as_tensor(kp_crop, dtype=torch.float32),
             "visibility": torch.as_tensor([k.visibility for k in p.keypoints], dtype=torch.int64),
             "normal_cam": torch.as_tensor(p.grasp.normal_cam, dtype=torch.float32),
             "euler_deg": torch.as_tensor(p.grasp.euler_deg or (0.0, 0.0, 0.0), dtype=torch.float32),
             "grasp_px": torch.as_tensor(g, dtype=torch.float32),
+            "sorting_px": torch.as_tensor(sp, dtype=torch.float32),
             "crop_box": torch.as_tensor([x0, y0, x0 + side, y0 + side], dtype=torch.float32),
         }
         return self._stack(rgb, depth_m), target

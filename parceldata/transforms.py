@@ -85,6 +85,8 @@ def apply(pipeline: A.Compose, seed: int, *, image: np.ndarray, depth: np.ndarra
 
     ``boxes`` (N, 4) xyxy pixel edges; ``keypoints`` (N, K, 2) pixel (u, v). Boxes that the
     transform drops come back as rows of NaN so that rows stay aligned with masks and keypoints.
+    ``masks`` may be bool: OpenCV's warps (scale, resize) take no bool arrays, so they travel as
+    uint8 and come back bool.
     """
     pipeline.set_random_seed(seed)
     h, w = image.shape[:2]
@@ -94,8 +96,9 @@ def apply(pipeline: A.Compose, seed: int, *, image: np.ndarray, depth: np.ndarra
             "box_index": list(range(n)), "keypoints": kp,
             "depth": depth if depth is not None else np.zeros((h, w), np.uint16),
             "regions": regions if regions is not None else np.zeros((h, w), np.uint8)}
+    bool_masks = [np.asarray(m).dtype == np.bool_ for m in masks] if masks is not None else []
     if masks is not None and len(masks):
-        data["masks"] = list(masks)
+        data["masks"] = [np.asarray(m).astype(np.uint8) if b else m for m, b in zip(masks, bool_masks)]
     out = pipeline(**data)
     result = {"image": out["image"]}
     if depth is not None:
@@ -103,7 +106,8 @@ def apply(pipeline: A.Compose, seed: int, *, image: np.ndarray, depth: np.ndarra
     if regions is not None:
         result["regions"] = out["regions"]
     if masks is not None:
-        result["masks"] = list(out["masks"]) if len(masks) else []
+        result["masks"] = [np.asarray(m).astype(bool) if b else m
+                           for m, b in zip(out["masks"], bool_masks)] if len(masks) else []
     if boxes is not None:
         full = np.full((n, 4), np.nan)
         for row, idx in zip(np.asarray(out["bboxes"]).reshape(-1, 4), out["box_index"]):
