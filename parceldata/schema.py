@@ -154,7 +154,7 @@ class SortingFace:
     complete_area_px: int | None  # the complete face's pixel count incl. any part outside the image; None: unknown
     normal_cam: Vec3 | None = None  # outward unit normal, camera frame
     normal_world: Vec3 | None = None  # outward unit normal, world frame
-    source: str = "simulation"  # simulation | annotated | ransac_rect | ransac_hull
+    source: str = "simulation"  # simulation | annotated | ransac_rect | mask_rect
 
     def _check(self) -> str | None:
         if self.complete_area_px is not None and self.complete_area_px < 0:
