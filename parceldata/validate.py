@@ -258,10 +258,10 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
             if area < inside:
                 report.add(sid, f"{f}.sorting_face.complete_area_px", f"is {area} but the complete face has "
                                                                      f"{inside} pixels inside the image alone")
-            elif area != inside and not labels.touches_border(complete):
+            elif area != inside and inside > 0 and not labels.touches_border(complete):
                 report.add(sid, f"{f}.sorting_face.complete_area_px",
                            f"is {area} but the complete face ({inside} pixels) does not reach the image border, "
-                           "so nothing of it lies outside")
+                           "so nothing of it lies outside (a face wholly outside the image has 0 pixels inside)")
         if p.occlusion_degree is None:
             pass  # counted by _count_absent
         elif complete is not None and face_vis is not None:
