@@ -43,7 +43,8 @@ def test_loads_in_pycocotools_with_extension_fields(coco_file, toy_dataset):
     for k in ("bbox", "area", "segmentation", "iscrowd", "instance_id", "amodal_segmentation", "sorting_face",
               "occlusion_degree", "pickable", "keypoints", "num_keypoints", "grasp", "pose_world", "size_m"):
         assert k in ann, k
-    assert set(ann["sorting_face"]) == {"visible", "complete"}
+    assert set(ann["sorting_face"]) == {"visible", "complete", "complete_area_px"}  # labels v2
+    assert len(ann["sorting_position_px"]) == 2
     assert set(ann["grasp"]) == {"point_px", "point_cam", "normal_cam", "euler_deg"}
     assert set(ann["pose_world"]) == {"position", "quaternion_xyzw"}
     assert len(ann["keypoints"]) == 12

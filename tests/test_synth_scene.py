@@ -11,7 +11,7 @@ from parceldata.synth.config import config_to_dict, load_config
 from parceldata.synth.scene import generate_scene
 
 from parceldata import camera, io, labels, masks, validate
-from parceldata.schema import Counts, Manifest, Source, default_categories
+from parceldata.schema import FORMAT_VERSION, Counts, Manifest, Source, default_categories
 
 SEEDS = (0, 1, 2, 3)
 
@@ -32,7 +32,8 @@ def _write_dataset(root, cfg, gens):
     conf = config_to_dict(cfg)
     ids = [g.scene.scene_id for g in gens]
     io.write_manifest(root, Manifest(
-        format="parceldata", format_version=1, name="t", categories=default_categories(), splits={"train": ids},
+        format="parceldata", format_version=FORMAT_VERSION, name="t", categories=default_categories(),
+        splits={"train": ids},
         counts=Counts(scenes=len(ids), parcels=sum(per_cat.values()), per_category=per_cat,
                       resamples=sum(g.resamples for g in gens)),
         source=Source(kind="synth", config=conf, config_hash=io.config_hash(conf)), code_version="test"))
