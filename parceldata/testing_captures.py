@@ -103,3 +103,33 @@ def write_masks(folder: Path, seed: int = 0) -> Path:
         io.write_png(folder / "masks" / f"{k:03d}_{cat}.png", (m * 255).astype(np.uint8))
     write_k(folder / "K.json")
     return folder
+
+
+# ------------------------------------------------------------------ an analytically ray-cast box ---
+
+BOX_SIZE = (160, 120)  # (W, H) of the ray-cast box captures
+BOX_K = camera.intrinsics(150.0, 150.0, (BOX_SIZE[0] - 1) / 2, (BOX_SIZE[1] - 1) / 2)
+
+
+def raycast_box(R: np.ndarray, centre: np.ndarray, size: np.ndarray, K: np.ndarray = BOX_K,
+                shape: tuple[int, int] = (BOX_SIZE[1], BOX_SIZE[0])):
+    """Ray-cast an oriented box (camera frame: rotation ``R``, ``centre`` and full ``size`` in metres)
+    at every pixel of an ``shape`` = (H, W) image, by the slab method.
+
+    Returns (depth (H, W) metres with 0 where missed, face axis (H, W) int: 0/1/2 = hit face's
+    local axis, -1 missed, sign (H, W) +-1 of that face's local normal).
+    """
+    v, u = np.mgrid[0:shape[0], 0:shape[1]]
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, dtype=float)], -1)
+    o_l = R.T @ (-centre)
+    d_l = d @ R  # R^T d for each ray
+    h = size / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (-h - o_l) / d_l
+        t2 = (h - o_l) / d_l
+    tn, tf = np.minimum(t1, t2), np.maximum(t1, t2)
+    tmin, tmax = tn.max(-1), tf.min(-1)
+    hit = (tmin < tmax) & (tmin > 0)
+    axis = np.where(hit, tn.argmax(-1), -1)
+    sign = -np.sign(np.take_along_axis(d_l, np.maximum(axis, 0)[..., None], -1)[..., 0])
+    return np.where(hit, tmin * d[..., 2], 0.0), axis, sign

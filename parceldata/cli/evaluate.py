@@ -126,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
     print(table(res.metrics))
     if "score_threshold" in res.settings:
         print(f"precision, recall, F1 and the matched-pair metrics count detections scoring >= "
-              f"{res.settings['score_threshold']:g} (--score-threshold) matched at box IoU >= "
+              f"{res.settings['score_threshold']:g} (--score-threshold) matched at "
+              f"{res.settings.get('match_iou_type', 'box')} IoU >= "
               f"{res.settings['match_iou']:g}; AP, AR and ROC_AUC use every score")
     for k, why in res.skipped.items():
         print(f"skipped {k}: {why}")

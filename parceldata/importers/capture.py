@@ -155,7 +155,8 @@ def annotated_keypoints(p: Parcel, points: np.ndarray) -> Parcel:
     annotated. With all four given they replace the derived ones; with fewer, the given points replace
     the derived points of the same name (and without derived keypoints the parcel keeps none). The
     result is put in the P1..P4 order of :func:`parceldata.labels.order_corners` and gets COCO
-    visibilities against the visible sorting face. The grasp, face and pickable flag stay derived."""
+    visibilities against the visible sorting face; the sorting position becomes the annotated
+    diagonals' crossing. The grasp, face and pickable flag stay derived."""
     pts = np.asarray(points, dtype=np.float64).reshape(4, 2).copy()
     given = ~np.isnan(pts).any(axis=1)
     if not given.all():
@@ -164,7 +165,10 @@ def annotated_keypoints(p: Parcel, points: np.ndarray) -> Parcel:
         derived = np.array([[k.u, k.v] for k in p.keypoints])
         pts[~given] = derived[~given]
     face = p.sorting_face.visible if p.sorting_face is not None else p.visible_mask
-    return replace(p, keypoints=labels.keypoints_from_px(labels.order_corners(pts), masks.decode(face)))
+    ordered = labels.order_corners(pts)
+    crossing = labels.diagonal_intersection(ordered)  # the sorting position follows the annotated keypoints
+    return replace(p, keypoints=labels.keypoints_from_px(ordered, masks.decode(face)),
+                   sorting_position_px=(float(crossing[0]), float(crossing[1])))
 
 
 def _tup(m: np.ndarray) -> tuple[tuple[float, ...], ...]:

@@ -6,33 +6,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from parceldata import camera, geometry, labels, masks
+from parceldata import camera, geometry, labels, masks, testing_captures
 from parceldata.derive import DeriveConfig, Instance, derive_parcel, derive_scene, intersect_plane
 
-W, H = 160, 120
-K = camera.intrinsics(150.0, 150.0, (W - 1) / 2, (H - 1) / 2)
+W, H = testing_captures.BOX_SIZE
+K = testing_captures.BOX_K  # a 160x120 camera, f = 150 px
 
 
 def raycast_box(R: np.ndarray, centre: np.ndarray, size: np.ndarray):
-    """Ray-cast an oriented box (camera frame) at every pixel (slab method).
-
-    Returns (depth (H, W) metres with 0 where missed, face axis (H, W) int: 0/1/2 = hit face's
-    local axis, -1 missed, sign (H, W) +-1 of that face's local normal).
-    """
-    v, u = np.mgrid[0:H, 0:W]
-    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, dtype=float)], -1)
-    o_l = R.T @ (-centre)
-    d_l = d @ R  # R^T d for each ray
-    h = size / 2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (-h - o_l) / d_l
-        t2 = (h - o_l) / d_l
-    tn, tf = np.minimum(t1, t2), np.maximum(t1, t2)
-    tmin, tmax = tn.max(-1), tf.min(-1)
-    hit = (tmin < tmax) & (tmin > 0)
-    axis = np.where(hit, tn.argmax(-1), -1)
-    sign = -np.sign(np.take_along_axis(d_l, np.maximum(axis, 0)[..., None], -1)[..., 0])
-    return np.where(hit, tmin * d[..., 2], 0.0), axis, sign
+    return testing_captures.raycast_box(R, centre, size, K, (H, W))
 
 
 def tilted_box(rng: np.random.Generator, noise_m: float = 0.002, holes: float = 0.1):
