@@ -1,19 +1,51 @@
-"""`parceldata predict`: predictions from a trained model (a later issue)."""
+"""`parceldata predict`: a trained run's detections on a dataset, in the results format of `evaluate`."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from parceldata.cli._common import add_command, not_available
+from parceldata.cli._common import add_command, progress, write_run_record
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "predict",
-                    "predictions from a trained model (a later issue); not available yet",
-                    "parceldata predict runs/odmf --data data/tiny --out pred.json")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    p = add_command(sub, "predict", "detections of a trained run, in the results format `evaluate` reads",
+                    "parceldata predict runs/yolo --data data/tiny --split val --out pred.json\n"
+                    "parceldata evaluate --data data/tiny --pred pred.json")
+    p.add_argument("run", type=Path, help="run folder of `parceldata train` or `parceldata prune`")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder")
+    p.add_argument("--split", help="one split (default: every scene)")
+    p.add_argument("--out", type=Path, required=True, help="results JSON to write")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--score-threshold", type=float, help="drop detections below this score (default: keep all "
+                                                         "the model returns)")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_available("predict", "predictions from a trained model (a later issue)")
+    from parceldata import io
+    from parceldata.datasets import DetectionDataset
+    from parceldata.errors import ParcelDataError
+    from parceldata.models import predict as predict_mod
+    from parceldata.models import trainer
+
+    entry, _cfg, model = trainer.load_run_model(args.run, args.device)
+    ds = DetectionDataset(args.data, args.split, modality=entry.modality)
+    if entry.modality == "rgbd":
+        for sid in ds.ids:
+            if ds.data.scene(sid).files.depth is None:
+                raise ParcelDataError(f"model {entry.name!r} takes RGB-D input and needs depth, but scene {sid} "
+                                      "has none", file=str(io.scene_dir(ds.data.root, sid) / "scene.json"),
+                                      field="files.depth", hint="use an RGB model (e.g. yolov3_slim) on RGB-only data")
+    results = predict_mod.predict_dataset(
+        model, ds, device=args.device, batch_size=args.batch_size,
+        progress=lambda it, total: progress(it, total=total, desc="predict", unit="batch"))
+    if args.score_threshold is not None:
+        results = [r for r in results if r["score"] >= args.score_threshold]
+    io.atomic_write_json(args.out, results)
+    write_run_record(args.out, args, {"model": entry.name})
+    print(f"{len(results)} detections on {len(ds)} images -> {args.out}")
+    split = f" --split {args.split}" if args.split else ""
+    print(f"next: parceldata evaluate --data {args.data} --pred {args.out}{split}")
+    return 0

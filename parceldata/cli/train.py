@@ -1,19 +1,81 @@
-"""`parceldata train`: reference model training (a later issue)."""
+"""`parceldata train`: train a registered reference model (``parceldata.models``)."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from parceldata.cli._common import add_command, not_available
+from parceldata.cli._common import add_command, write_run_record
+
+EXAMPLE = """parceldata generate --out data/tiny --scenes 8 --seed 0 --preset tiny
+parceldata train yolov3_slim --data data/tiny --out runs/yolo --profile smoke
+parceldata train yolov3_slim --data data/tiny --out runs/yolo --profile smoke --epochs 4 --resume
+parceldata prune runs/yolo --ratio 0.4 --out runs/yolo_p40
+parceldata train yolov3_slim --finetune runs/yolo_p40 --data data/tiny --out runs/yolo_p40_ft --profile smoke"""
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    p = add_command(sub, "train",
-                    "reference model training (a later issue); not available yet",
-                    "parceldata train od_mf --data data/tiny --out runs/odmf --profile quick")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    p = add_command(sub, "train", "train a reference model (see `parceldata models`)", EXAMPLE,
+                    description="Train a registered model on a dataset's train split, validating on its val "
+                                "split each epoch with the COCO metrics of `parceldata evaluate`. The run folder "
+                                "gets run.yaml, last.pt (resumable), best.pt, metrics.csv and loss.png.")
+    p.add_argument("model", help="registered model name (`parceldata models`)")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder with a train (and val) split")
+    p.add_argument("--out", type=Path, required=True, help="run folder to write")
+    p.add_argument("--profile", choices=("smoke", "quick", "paper"), default="quick",
+                   help="model size and schedule (default quick)")
+    p.add_argument("--epochs", type=int, help="override the profile's number of epochs")
+    p.add_argument("--patience", type=int, help="early stopping after N epochs without a better val metric "
+                                                "(0 = off; default: the profile's)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    p.add_argument("--init-weights", type=Path, help="a local (backbone) state dict to start from; tensors are "
+                                                     "matched by name and shape")
+    p.add_argument("--finetune", type=Path, metavar="RUN",
+                   help="fine-tune the (pruned) network of RUN: its architecture and weights, no sparsity penalty")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     return p
 
 
+def _coco_bbox(gt: dict, results: list[dict]) -> dict:
+    from parceldata.eval.coco import coco_from_dict, coco_metrics
+
+    return coco_metrics(coco_from_dict(gt), results, "bbox")
+
+
 def run(args: argparse.Namespace) -> int:
-    return not_available("train", "reference model training (a later issue)")
+    import dataclasses
+
+    import torch
+
+    from parceldata.errors import ParcelDataError
+    from parceldata.models import trainer
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    init_state = None
+    model_cfg = None
+    if args.finetune is not None:
+        entry, model_cfg, _ = trainer.read_run(args.finetune)
+        if entry.name != args.model:
+            raise ParcelDataError(f"--finetune run holds a {entry.name!r} model, not {args.model!r}",
+                                  file=str(args.finetune / "run.yaml"), field="model.name")
+        if hasattr(model_cfg, "sparsity"):
+            model_cfg = dataclasses.replace(model_cfg, sparsity="none")
+        init_state = trainer.load_state(args.finetune / "best.pt")["model"]
+    try:
+        entry, cfg, tc = trainer.resolve(args.model, args.profile, epochs=args.epochs, patience=args.patience,
+                                         model_config=model_cfg)
+    except KeyError as e:
+        raise ParcelDataError(str(e.args[0]), field="model") from e
+    spec = trainer.RunSpec(args.model, args.profile, cfg, tc, args.seed, args.device)
+    summary = trainer.train(spec, args.data, args.out, resume=args.resume, init_weights=args.init_weights,
+                            init_state=init_state, evaluate=_coco_bbox,
+                            record=lambda extra: write_run_record(args.out, args, extra))
+    best = summary["best"]
+    print(f"trained {args.model} ({args.profile}) for {summary['epochs_done']} epochs"
+          + (" (stopped early)" if summary["stopped_early"] else "")
+          + (f"; best val {tc.metric} {best:.3f}" if best >= 0 else ""))
+    print(f"run: {args.out} (best.pt, last.pt, metrics.csv, loss.png, run.yaml)")
+    return 0

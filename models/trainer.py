@@ -1,0 +1,345 @@
+"""One trainer for every registered detection model.
+
+A run folder holds:
+- ``run.yaml``: the model name, profile, resolved model and train configs, the dataset's path and
+  ``config_hash`` and the package versions (written by the caller through ``record``);
+- ``last.pt``: the resumable state (model, optimiser, scheduler, torch RNG, epoch, history, best);
+- ``best.pt``: the model state dict of the best validation epoch (or of the last epoch without a
+  val split);
+- ``metrics.csv``: one row per epoch (losses, learning rate, images/s, validation metrics);
+- ``loss.png``: the loss curves and the validation metric.
+
+Every ``.pt`` file is a plain dict of tensors and numbers, loaded with ``torch.load(weights_only=True)``.
+
+Randomness: the model is initialised from ``torch.manual_seed(seed)``; the shuffling of epoch e is
+seeded with (seed, e) and the augmentation of sample i with (seed, e, i), so an interrupted run that
+is resumed with ``resume=True`` ends with the same weights as an uninterrupted one (CPU).
+Validation uses an injected ``evaluate(gt_coco_dict, results) -> {metric: value}``: the CLI passes
+``parceldata.eval``'s COCO metrics, so training and ``parceldata evaluate`` score alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io as _io
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from parceldata.models import predict as predict_mod
+from parceldata.models.registry import ModelEntry, TrainConfig, config_from_dict, config_to_dict, get_model
+
+from parceldata import io
+from parceldata.datasets import DetectionDataset, detection_collate, make_loader
+from parceldata.errors import ParcelDataError
+from parceldata.transforms import AugmentConfig
+
+Evaluate = Callable[[dict, list[dict]], dict[str, float | None]]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines a run, resolved (what run.yaml records)."""
+
+    model: str
+    profile: str
+    model_config: Any
+    train: TrainConfig
+    seed: int
+    device: str
+
+
+def save_state(path: Path, state: dict) -> None:
+    buf = _io.BytesIO()
+    torch.save(state, buf)
+    io.atomic_write_bytes(path, buf.getvalue())
+
+
+def load_state(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ParcelDataError("checkpoint not found", file=str(path))
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file to the user
+        raise ParcelDataError(f"cannot read the checkpoint ({e.__class__.__name__}: {e})", file=str(path)) from e
+
+
+def load_init_weights(model: torch.nn.Module, path: str | Path) -> tuple[int, int]:
+    """Load a local (backbone) state dict into ``model`` where names and shapes agree.
+
+    Returns (tensors loaded, tensors of the file left out). A file matching nothing is an error.
+    """
+    sd = load_state(path)
+    if "model" in sd and isinstance(sd["model"], dict):
+        sd = sd["model"]
+    own = model.state_dict()
+    take = {k: v for k, v in sd.items() if k in own and own[k].shape == v.shape}
+    if not take:
+        raise ParcelDataError("no tensor of --init-weights matches the model (names and shapes)", file=str(path))
+    model.load_state_dict(take, strict=False)
+    return len(take), len(sd) - len(take)
+
+
+def lr_factor(it: int, total: int, cfg: TrainConfig) -> float:
+    """Linear warm-up then step decay at ``milestones`` (fractions of ``total`` iterations)."""
+    f = cfg.gamma ** sum(it >= int(m * total) for m in cfg.milestones)
+    if cfg.warmup_iters and it < cfg.warmup_iters:
+        f *= (it + 1) / cfg.warmup_iters
+    return f
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    decay, no_decay = [], []
+    for n, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        (no_decay if p.ndim <= 1 or n.endswith(".bias") else decay).append(p)
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(groups, lr=cfg.lr, momentum=cfg.momentum, nesterov=True)
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(groups, lr=cfg.lr)
+    raise ValueError(f"unknown optimizer {cfg.optimizer!r} (sgd | adamw)")
+
+
+def _loader_seed(seed: int, epoch: int) -> int:
+    return int(np.random.SeedSequence([seed, epoch, 7]).generate_state(1)[0])
+
+
+def resolve(model: str, profile: str, *, epochs: int | None = None, patience: int | None = None,
+            model_config: Any = None) -> tuple[ModelEntry, Any, TrainConfig]:
+    entry = get_model(model)
+    prof = entry.profile(profile)
+    tc = prof.train
+    if epochs is not None:
+        if epochs < 1:
+            raise ParcelDataError("--epochs must be >= 1", field="epochs")
+        tc = dataclasses.replace(tc, epochs=epochs)
+    if patience is not None:
+        tc = dataclasses.replace(tc, patience=patience if patience > 0 else None)
+    return entry, (model_config if model_config is not None else prof.model), tc
+
+
+def read_run(run: str | Path) -> tuple[ModelEntry, Any, dict]:
+    """(entry, model config, run.yaml) of a run folder."""
+    import yaml
+
+    path = Path(run) / "run.yaml"
+    if not path.is_file():
+        raise ParcelDataError("not a run folder: run.yaml is missing", file=str(path),
+                              hint="give the --out folder of `parceldata train` or `parceldata prune`")
+    rec = yaml.safe_load(path.read_text())
+    m = rec.get("model") if isinstance(rec, dict) else None
+    if not isinstance(m, dict) or "name" not in m or "config" not in m:
+        raise ParcelDataError("run.yaml has no model name and config", file=str(path), field="model")
+    try:
+        entry = get_model(m["name"])
+        cfg = config_from_dict(entry.config_class, m["config"], where=f"{path}: model.config")
+    except (KeyError, ValueError, TypeError) as e:
+        raise ParcelDataError(str(e), file=str(path), field="model") from e
+    return entry, cfg, rec
+
+
+def load_run_model(run: str | Path, device: str = "cpu") -> tuple[ModelEntry, Any, torch.nn.Module]:
+    """The trained model of a run folder (``best.pt``), in eval mode."""
+    entry, cfg, _ = read_run(run)
+    model = entry.build(cfg)
+    sd = load_state(Path(run) / "best.pt")
+    try:
+        model.load_state_dict(sd["model"] if "model" in sd else sd)
+    except RuntimeError as e:
+        raise ParcelDataError(f"the checkpoint does not fit the model of run.yaml: {e}",
+                              file=str(Path(run) / "best.pt")) from e
+    return entry, cfg, model.to(device).eval()
+
+
+def _plot(history: list[dict], path: Path, metric: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ep = [h["epoch"] for h in history]
+    for key in sorted(k for k in history[0] if k.startswith("loss")):
+        ax.plot(ep, [h[key] for h in history], label=key, lw=2 if key == "loss" else 1)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("training loss")
+    ax.set_yscale("log")
+    vals = [h.get(f"val_{metric}") for h in history]
+    if any(v is not None and not (isinstance(v, float) and math.isnan(v)) for v in vals):
+        ax2 = ax.twinx()
+        ax2.plot(ep, vals, "k--", label=f"val {metric}")
+        ax2.set_ylabel(f"val {metric}")
+        ax2.set_ylim(0, 1)
+        ax2.legend(loc="upper right")
+    ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    io.atomic_write_bytes(path, buf.getvalue())
+
+
+def _write_csv(history: list[dict], path: Path) -> None:
+    import pandas as pd
+
+    io.atomic_write_bytes(path, pd.DataFrame(history).to_csv(index=False).encode())
+
+
+def validate(model: torch.nn.Module, ds: DetectionDataset, gt: dict, evaluate: Evaluate, device: str,
+             batch_size: int) -> dict[str, float | None]:
+    results = predict_mod.predict_dataset(model, ds, device=device, batch_size=batch_size)
+    return evaluate(gt, results)
+
+
+def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = False,
+          init_weights: str | Path | None = None, init_state: dict | None = None,
+          evaluate: Evaluate | None = None, record: Callable[[dict], None] | None = None,
+          on_epoch_end: Callable[[int, dict], None] | None = None, show_progress: bool | None = None
+          ) -> dict[str, Any]:
+    """Train ``spec`` on ``data`` (its ``train`` split; ``val`` for validation) into ``out``.
+
+    ``init_state`` is a model state dict to start from (fine-tuning a pruned run). Returns a summary.
+    """
+    from tqdm import tqdm
+
+    from parceldata.exporters.coco import build_coco
+
+    out = Path(out)
+    entry = get_model(spec.model)
+    tc = spec.train
+    device = spec.device
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ParcelDataError("--device cuda but no CUDA device is available", field="device")
+    ds_root = Path(data)
+    dsi = io.Dataset(ds_root)
+    if "train" not in dsi.manifest.splits:
+        raise ParcelDataError("the dataset has no 'train' split", file=str(ds_root / "manifest.json"),
+                              field="splits")
+    modality = entry.modality
+    aug = AugmentConfig(hflip=tc.hflip, brightness_contrast=tc.brightness_contrast)
+    train_ds = DetectionDataset(ds_root, "train", modality=modality, augment=aug, train=True, seed=spec.seed)
+    if len(train_ds) == 0:
+        raise ParcelDataError("the train split is empty", file=str(ds_root), field="splits.train")
+    val_ds = gt = None
+    if dsi.manifest.splits.get("val"):
+        val_ds = DetectionDataset(ds_root, "val", modality=modality)
+        gt = build_coco(dsi, "val")
+    if modality == "rgbd":
+        train_ds._load(0)  # fail early and clearly when the scenes have no depth
+
+    model_cfg = spec.model_config
+    if hasattr(entry.config_class, "__dataclass_fields__") and "anchors" in entry.config_class.__dataclass_fields__ \
+            and model_cfg.anchors is None:
+        from parceldata.models.yolo import fit_anchors
+        model_cfg = fit_anchors(model_cfg, train_ds)
+    spec = dataclasses.replace(spec, model_config=model_cfg)
+
+    torch.manual_seed(spec.seed)
+    model = entry.build(model_cfg).to(device)
+    if init_state is not None:
+        model.load_state_dict(init_state)
+    if init_weights is not None:
+        n, _ = load_init_weights(model, init_weights)
+        print(f"init weights: {n} tensors from {init_weights}", file=sys.stderr)
+    opt = make_optimizer(model, tc)
+    loader_len = math.ceil(len(train_ds) / tc.batch_size)
+    total_iters = tc.epochs * loader_len
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: lr_factor(it, total_iters, tc))
+    history: list[dict] = []
+    start_epoch, best, bad_epochs = 0, -math.inf, 0
+    out.mkdir(parents=True, exist_ok=True)
+    last_path = out / "last.pt"
+    if resume:
+        st = load_state(last_path)
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["optimizer"])
+        sched.load_state_dict(st["scheduler"])
+        torch.set_rng_state(st["rng_torch"])
+        start_epoch, best, bad_epochs = int(st["epoch"]) + 1, float(st["best"]), int(st["bad_epochs"])
+        history = [dict(h) for h in st["history"]]
+    elif last_path.exists():
+        raise ParcelDataError("the run folder already holds a run", file=str(last_path),
+                              hint="pass --resume to continue it, or choose another --out")
+    if record is not None:
+        record({"model": {"name": spec.model, "profile": spec.profile, "modality": modality,
+                          "config": config_to_dict(model_cfg)},
+                "train": config_to_dict(tc), "seed": spec.seed, "device": device,
+                "dataset": {"path": str(ds_root), "config_hash": dsi.manifest.source.config_hash,
+                            "train_scenes": len(train_ds), "val_scenes": len(val_ds) if val_ds else 0}})
+    if show_progress is None:
+        show_progress = sys.stderr.isatty()
+    stopped_early = False
+    for epoch in range(start_epoch, tc.epochs):
+        if bad_epochs and tc.patience is not None and bad_epochs >= tc.patience:
+            stopped_early = True
+            break
+        model.train()
+        train_ds.set_epoch(epoch)
+        loader = make_loader(train_ds, batch_size=tc.batch_size, seed=_loader_seed(spec.seed, epoch),
+                             collate_fn=detection_collate)
+        sums: dict[str, float] = {}
+        n_img, t0 = 0, time.perf_counter()
+        bar = tqdm(total=len(train_ds), desc=f"epoch {epoch + 1}/{tc.epochs}", unit="img", disable=not show_progress,
+                   dynamic_ncols=True, file=sys.stderr)
+        for step, (images, targets) in enumerate(loader):
+            it = epoch * loader_len + step
+            if hasattr(model, "set_progress"):
+                model.set_progress(it, total_iters)
+            images = [im.to(device) for im in images]
+            targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
+            losses = model(images, targets)
+            loss = sum(losses.values())
+            if not torch.isfinite(loss):
+                raise ParcelDataError(f"the loss became {float(loss)} at epoch {epoch + 1}, step {step + 1}",
+                                      hint="lower the learning rate (profile) or check the data")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if tc.grad_clip:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            opt.step()
+            sched.step()
+            for k, v in losses.items():
+                sums[f"loss_{k}"] = sums.get(f"loss_{k}", 0.0) + float(v.detach()) * len(images)
+            sums["loss"] = sums.get("loss", 0.0) + float(loss.detach()) * len(images)
+            n_img += len(images)
+            bar.update(len(images))
+            bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
+        bar.close()
+        dt = time.perf_counter() - t0
+        row: dict[str, Any] = {"epoch": epoch + 1, **{k: v / n_img for k, v in sorted(sums.items())},
+                               "lr": opt.param_groups[0]["lr"], "images_per_s": n_img / dt if dt > 0 else None}
+        if val_ds is not None and evaluate is not None:
+            metrics = validate(model, val_ds, gt, evaluate, device, tc.batch_size)
+            row.update({f"val_{k}": v for k, v in metrics.items()})
+            score = metrics.get(tc.metric)
+            score = -1.0 if score is None else float(score)
+        else:
+            score = -row["loss"]
+        if score > best:
+            best, bad_epochs = score, 0
+            save_state(out / "best.pt", {"model": model.state_dict(), "epoch": epoch + 1, "score": score})
+        else:
+            bad_epochs += 1
+        history.append(row)
+        save_state(last_path, {"model": model.state_dict(), "optimizer": opt.state_dict(),
+                               "scheduler": sched.state_dict(), "rng_torch": torch.get_rng_state(),
+                               "epoch": epoch, "best": best, "bad_epochs": bad_epochs, "history": history})
+        _write_csv(history, out / "metrics.csv")
+        _plot(history, out / "loss.png", tc.metric)
+        msg = f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f}, {row['images_per_s']:.1f} img/s"
+        if f"val_{tc.metric}" in row:
+            v = row[f"val_{tc.metric}"]
+            msg += f", val {tc.metric} " + ("n/a" if v is None else f"{v:.3f}")
+        print(msg, file=sys.stderr)
+        if on_epoch_end is not None:
+            on_epoch_end(epoch, row)
+    return {"run": str(out), "epochs_done": len(history), "best": best, "stopped_early": stopped_early,
+            "history": history}
