@@ -56,8 +56,13 @@ class ModelEntry:
     builder: Callable[[Any], nn.Module]
     config_class: type
     profiles: dict[str, Profile] = field(hash=False)
-    modality: str  # rgb | rgbd: what the model reads
+    modality: str  # rgb | rgbd: what the model trains from
     description: str = ""
+    predict_modality: str | None = None  # the least it needs at inference (None: as modality)
+
+    @property
+    def needs_depth(self) -> bool:
+        return (self.predict_modality or self.modality) == "rgbd"
 
     def build(self, config: Any) -> nn.Module:
         if not isinstance(config, self.config_class):
@@ -74,7 +79,7 @@ _MODELS: dict[str, ModelEntry] = {}
 
 
 def register_model(name: str, *, config: type, profiles: dict[str, Profile], modality: str = "rgb",
-                   description: str = "") -> Callable[[Callable], Callable]:
+                   description: str = "", predict_modality: str | None = None) -> Callable[[Callable], Callable]:
     """Decorator registering ``builder(config) -> nn.Module`` under ``name`` (unique)."""
     if not dataclasses.is_dataclass(config) or not config.__dataclass_params__.frozen:  # type: ignore[attr-defined]
         raise TypeError(f"model {name!r}: the config class must be a frozen dataclass")
@@ -87,7 +92,7 @@ def register_model(name: str, *, config: type, profiles: dict[str, Profile], mod
     def wrapper(fn: Callable) -> Callable:
         if name in _MODELS:
             raise ValueError(f"An entry is already registered under the name '{name}'.")
-        _MODELS[name] = ModelEntry(name, fn, config, dict(profiles), modality, description)
+        _MODELS[name] = ModelEntry(name, fn, config, dict(profiles), modality, description, predict_modality)
         return fn
 
     return wrapper
@@ -95,7 +100,7 @@ def register_model(name: str, *, config: type, profiles: dict[str, Profile], mod
 
 def _load_all() -> None:
     # Importing the families registers them (each module decorates its builders once).
-    from parceldata.models import yolo  # noqa: F401
+    from parceldata.models import maskrcnn, odmf, ssd, yolo  # noqa: F401
 
 
 def list_models() -> list[str]:

@@ -140,113 +140,41 @@ class Fusion(nn.Module):
         return self.conv(F.relu(self.bn(x)))
 
 
-class YOLOv3(nn.Module):
-    """Darknet-53 + YOLOv3 head; torchvision-style detection interface (see the registry)."""
+class YoloBase(nn.Module):
+    """Anchor-based 3-scale head logic shared by the YOLO family: resize, decode, loss, NMS.
 
-    def __init__(self, cfg: YoloConfig):
-        super().__init__()
-        anchors = cfg.anchors if cfg.anchors is not None else tuple(
-            (a * cfg.input_size / 416, b * cfg.input_size / 416) for a, b in COCO_ANCHORS)
-        if len(anchors) != 9:
-            raise ValueError("YoloConfig.anchors needs 9 (w, h) pairs, small to large")
-        if len(cfg.depth) != 5:
-            raise ValueError("YoloConfig.depth needs 5 stage block counts")
-        if cfg.block not in ("residual", "cbam") or cfg.box_loss not in ("mse", "giou") or \
-                cfg.sparsity not in ("cosine", "fixed", "none"):
-            raise ValueError(f"bad YoloConfig option in {cfg}")
-        self.cfg = cfg
-        self.modality = "rgb" if cfg.in_channels == 3 else "rgbd"
-        s = default_slots(cfg)
-        s.update(dict(cfg.channels or ()))
-        self.slots = s
-        self.stem = ConvBNAct(cfg.in_channels, s["stem"], 3, slot="stem", in_slots=("input",))
-        self.stages = nn.ModuleList()
-        prev = "stem"
-        for i, n in enumerate(cfg.depth):
-            layers: list[nn.Module] = [ConvBNAct(s[prev], s[f"s{i}"], 3, 2, slot=f"s{i}", in_slots=(prev,))]
-            for j in range(n):
-                layers.append(Residual(s[f"s{i}"], s[f"s{i}b{j}"], slot=f"s{i}", hidden_slot=f"s{i}b{j}",
-                                       cbam=cfg.block == "cbam"))
-            self.stages.append(nn.Sequential(*layers))
-            prev = f"s{i}"
-        # Scale k = 0 (stride 32, stage 4), 1 (stride 16, stage 3), 2 (stride 8, stage 2).
-        self.fusions = nn.ModuleList()
-        feat_slots = []
-        for k in range(3):
-            i = 4 - k
-            if cfg.fusion:
-                fixed = f"fuse{k}"
-                s[fixed] = _w(STAGE_CHANNELS[i], cfg.width)
-                self.fusions.append(Fusion(s[f"s{i - 1}"] + s[f"s{i}"], s[fixed], slot=fixed,
-                                           in_slots=(f"s{i - 1}", f"s{i}")))
-                feat_slots.append(fixed)
-            else:
-                feat_slots.append(f"s{i}")
-        self.heads = nn.ModuleList()
-        self.laterals = nn.ModuleList()
-        self.outs = nn.ModuleList()
-        no = 3 * (5 + cfg.num_classes)
-        for k in range(3):
-            in_slots = (feat_slots[k],) if k == 0 else (f"l{k - 1}", feat_slots[k])
-            convs, cin_slots = [], in_slots
-            for c in range(6):
-                name = f"h{k}c{c}"
-                cin = sum(s[x] for x in cin_slots)
-                convs.append(ConvBNAct(cin, s[name], 1 if c % 2 == 0 else 3, slot=name, in_slots=cin_slots))
-                cin_slots = (name,)
-            self.heads.append(nn.ModuleList(convs))
-            self.outs.append(nn.Conv2d(s[f"h{k}c5"], no, 1))
-            if k < 2:
-                self.laterals.append(ConvBNAct(s[f"h{k}c4"], s[f"l{k}"], 1, slot=f"l{k}", in_slots=(f"h{k}c4",)))
-        self.register_buffer("anchors", torch.tensor(anchors, dtype=torch.float32).reshape(3, 3, 2).flip(0),
-                             persistent=False)  # [scale k][anchor] with k = 0 the largest anchors
-        self.strides = (32, 16, 8)
-        self._progress = (0, 1)
-        self._init_biases()
+    Subclasses set ``cfg`` (with num_classes, input_size, box_loss, ignore_iou, score_threshold,
+    nms_iou, max_detections, sparsity), ``anchors`` (3, 3, 2) deepest scale first, ``strides`` and
+    ``raw(x)`` -> the three head maps, deepest first.
+    """
 
+    strides: tuple[int, ...] = (32, 16, 8)
+
+    def prunable(self) -> list[ConvBNAct]:
+        return [m for m in self.modules() if isinstance(m, ConvBNAct)]
+
+    # ------------------------------------------------------------------------- pieces -----
     def _init_biases(self) -> None:
-        # YOLOv5's prior: objectness bias ~ 8 objects per 640^2 image, classes ~ uniform.
+        # YOLOv5's prior: objectness bias ~ 8 objects per 640^2 image (at most p = 0.05), classes ~ uniform.
         for k, conv in enumerate(self.outs):
             b = conv.bias.detach().view(3, -1)
-            b[:, 4] = math.log(8 / (self.cfg.input_size / self.strides[k]) ** 2)
+            p = min(0.05, 8 / (self.cfg.input_size / self.strides[k]) ** 2)
+            b[:, 4] = math.log(p / (1 - p))
             b[:, 5:] = math.log(0.6 / max(self.cfg.num_classes - 0.99, 1))
             conv.bias.data = b.reshape(-1)
 
-    # ------------------------------------------------------------------------- pieces -----
     def set_progress(self, iteration: int, max_iterations: int) -> None:
         """The trainer's iteration counter, for the dynamic sparsity weight of eq. 2."""
         self._progress = (iteration, max(1, max_iterations))
 
     def sparsity_weight(self) -> float:
         c = self.cfg
-        if c.sparsity == "none":
+        if getattr(c, "sparsity", "none") == "none":
             return 0.0
         if c.sparsity == "fixed":
             return c.lambda_fixed
         cur, mx = self._progress
         return c.lambda_f + (c.lambda_s - c.lambda_f) * math.cos(min(cur / mx, 1.0) * math.pi / 2)
-
-    def prunable(self) -> list[ConvBNAct]:
-        return [m for m in self.modules() if isinstance(m, ConvBNAct)]
-
-    def raw(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """The three raw head outputs (B, 3 * (5 + C), H_k, W_k), deepest first."""
-        x = self.stem(x)
-        feats = []
-        for stage in self.stages:
-            x = stage(x)
-            feats.append(x)
-        maps = [self.fusions[k](feats[3 - k], feats[4 - k]) if self.cfg.fusion else feats[4 - k] for k in range(3)]
-        outs, route = [], None
-        for k in range(3):
-            y = maps[k] if route is None else torch.cat(
-                [F.interpolate(self.laterals[k - 1](route), size=maps[k].shape[2:], mode="nearest"), maps[k]], 1)
-            for c, conv in enumerate(self.heads[k]):
-                y = conv(y)
-                if c == 4:
-                    route = y
-            outs.append(self.outs[k](y))
-        return outs
 
     def export_module(self) -> tuple[nn.Module, tuple[int, ...]]:
         """The dense network for ONNX: (1, C, S, S) -> the three raw head maps."""
@@ -371,6 +299,92 @@ class YOLOv3(nn.Module):
             bx[:, 1::2] = bx[:, 1::2].clamp(0, float(h))
             results.append({"boxes": bx, "scores": sc[keep], "labels": c_idx[keep] + 1})
         return results
+
+
+
+class YOLOv3(YoloBase):
+    """Darknet-53 + YOLOv3 head; torchvision-style detection interface (see the registry)."""
+
+    def __init__(self, cfg: YoloConfig):
+        super().__init__()
+        anchors = cfg.anchors if cfg.anchors is not None else tuple(
+            (a * cfg.input_size / 416, b * cfg.input_size / 416) for a, b in COCO_ANCHORS)
+        if len(anchors) != 9:
+            raise ValueError("YoloConfig.anchors needs 9 (w, h) pairs, small to large")
+        if len(cfg.depth) != 5:
+            raise ValueError("YoloConfig.depth needs 5 stage block counts")
+        if cfg.block not in ("residual", "cbam") or cfg.box_loss not in ("mse", "giou") or \
+                cfg.sparsity not in ("cosine", "fixed", "none"):
+            raise ValueError(f"bad YoloConfig option in {cfg}")
+        self.cfg = cfg
+        self.modality = "rgb" if cfg.in_channels == 3 else "rgbd"
+        s = default_slots(cfg)
+        s.update(dict(cfg.channels or ()))
+        self.slots = s
+        self.stem = ConvBNAct(cfg.in_channels, s["stem"], 3, slot="stem", in_slots=("input",))
+        self.stages = nn.ModuleList()
+        prev = "stem"
+        for i, n in enumerate(cfg.depth):
+            layers: list[nn.Module] = [ConvBNAct(s[prev], s[f"s{i}"], 3, 2, slot=f"s{i}", in_slots=(prev,))]
+            for j in range(n):
+                layers.append(Residual(s[f"s{i}"], s[f"s{i}b{j}"], slot=f"s{i}", hidden_slot=f"s{i}b{j}",
+                                       cbam=cfg.block == "cbam"))
+            self.stages.append(nn.Sequential(*layers))
+            prev = f"s{i}"
+        # Scale k = 0 (stride 32, stage 4), 1 (stride 16, stage 3), 2 (stride 8, stage 2).
+        self.fusions = nn.ModuleList()
+        feat_slots = []
+        for k in range(3):
+            i = 4 - k
+            if cfg.fusion:
+                fixed = f"fuse{k}"
+                s[fixed] = _w(STAGE_CHANNELS[i], cfg.width)
+                self.fusions.append(Fusion(s[f"s{i - 1}"] + s[f"s{i}"], s[fixed], slot=fixed,
+                                           in_slots=(f"s{i - 1}", f"s{i}")))
+                feat_slots.append(fixed)
+            else:
+                feat_slots.append(f"s{i}")
+        self.heads = nn.ModuleList()
+        self.laterals = nn.ModuleList()
+        self.outs = nn.ModuleList()
+        no = 3 * (5 + cfg.num_classes)
+        for k in range(3):
+            in_slots = (feat_slots[k],) if k == 0 else (f"l{k - 1}", feat_slots[k])
+            convs, cin_slots = [], in_slots
+            for c in range(6):
+                name = f"h{k}c{c}"
+                cin = sum(s[x] for x in cin_slots)
+                convs.append(ConvBNAct(cin, s[name], 1 if c % 2 == 0 else 3, slot=name, in_slots=cin_slots))
+                cin_slots = (name,)
+            self.heads.append(nn.ModuleList(convs))
+            self.outs.append(nn.Conv2d(s[f"h{k}c5"], no, 1))
+            if k < 2:
+                self.laterals.append(ConvBNAct(s[f"h{k}c4"], s[f"l{k}"], 1, slot=f"l{k}", in_slots=(f"h{k}c4",)))
+        self.register_buffer("anchors", torch.tensor(anchors, dtype=torch.float32).reshape(3, 3, 2).flip(0),
+                             persistent=False)  # [scale k][anchor] with k = 0 the largest anchors
+        self._progress = (0, 1)
+        self._init_biases()
+
+
+
+    def raw(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The three raw head outputs (B, 3 * (5 + C), H_k, W_k), deepest first."""
+        x = self.stem(x)
+        feats = []
+        for stage in self.stages:
+            x = stage(x)
+            feats.append(x)
+        maps = [self.fusions[k](feats[3 - k], feats[4 - k]) if self.cfg.fusion else feats[4 - k] for k in range(3)]
+        outs, route = [], None
+        for k in range(3):
+            y = maps[k] if route is None else torch.cat(
+                [F.interpolate(self.laterals[k - 1](route), size=maps[k].shape[2:], mode="nearest"), maps[k]], 1)
+            for c, conv in enumerate(self.heads[k]):
+                y = conv(y)
+                if c == 4:
+                    route = y
+            outs.append(self.outs[k](y))
+        return outs
 
 
 class _Raw(nn.Module):

@@ -145,3 +145,44 @@ def test_init_weights_loads_a_local_backbone(toy_dataset, tmp_path):
     trainer.save_state(bad, {"nothing.weight": torch.zeros(3)})
     with pytest.raises(Exception, match="no tensor"):
         trainer.load_init_weights(m, bad)
+
+
+@pytest.mark.parametrize("name", ["imp_yolov3", "ssd_r50", "odmf", "maskrcnn_rgbd"])
+def test_every_model_trains_and_predicts_through_the_cli(name, toy_dataset, tmp_path, capsys):
+    run, pred = tmp_path / "run", tmp_path / "pred.json"
+    assert main(["train", name, "--data", str(toy_dataset), "--out", str(run), "--profile", "smoke",
+                 "--epochs", "1"]) == 0
+    assert main(["predict", str(run), "--data", str(toy_dataset), "--out", str(pred)]) == 0
+    results = json.loads(pred.read_text())
+    assert all(set(r) >= {"image_id", "category_id", "score", "bbox"} for r in results)
+    if name == "maskrcnn_rgbd" and results:
+        assert "segmentation" in results[0]
+    capsys.readouterr()
+    assert main(["evaluate", "--data", str(toy_dataset), "--pred", str(pred)]) == 0
+    assert "AP50" in capsys.readouterr().out
+
+
+def _drop_depth(root):
+    for p in sorted(root.glob("scenes/*/scene.json")):
+        rec = json.loads(p.read_text())
+        rec["files"]["depth"] = None
+        rec["files"]["depth_clean"] = None
+        p.write_text(json.dumps(rec))
+
+
+def test_rgbd_model_says_it_needs_depth_and_odmf_runs_on_rgb(toy_dataset, toy_copy, tmp_path, capsys):
+    _drop_depth(toy_copy)
+    for name in ("maskrcnn_rgbd", "odmf"):
+        run = tmp_path / name
+        assert main(["train", name, "--data", str(toy_dataset), "--out", str(run), "--profile", "smoke",
+                     "--epochs", "1"]) == 0
+        capsys.readouterr()
+        code = main(["predict", str(run), "--data", str(toy_copy), "--out", str(tmp_path / f"{name}.json")])
+        err = capsys.readouterr().err
+        if name == "maskrcnn_rgbd":
+            assert code == 1 and "needs depth" in err and "files.depth" in err
+        else:  # OD-MF's depth-estimation head stands in for the sensor at inference
+            assert code == 0, err
+    # Training an RGB-D model on data without depth is refused as clearly.
+    assert main(["train", "odmf", "--data", str(toy_copy), "--out", str(tmp_path / "x"), "--profile", "smoke"]) == 1
+    assert "needs depth" in capsys.readouterr().err

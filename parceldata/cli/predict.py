@@ -31,13 +31,16 @@ def run(args: argparse.Namespace) -> int:
     from parceldata.models import trainer
 
     entry, _cfg, model = trainer.load_run_model(args.run, args.device)
-    ds = DetectionDataset(args.data, args.split, modality=entry.modality)
-    if entry.modality == "rgbd":
-        for sid in ds.ids:
-            if ds.data.scene(sid).files.depth is None:
-                raise ParcelDataError(f"model {entry.name!r} takes RGB-D input and needs depth, but scene {sid} "
-                                      "has none", file=str(io.scene_dir(ds.data.root, sid) / "scene.json"),
-                                      field="files.depth", hint="use an RGB model (e.g. yolov3_slim) on RGB-only data")
+    ds = DetectionDataset(args.data, args.split, modality="rgb")
+    no_depth = [sid for sid in ds.ids if ds.data.scene(sid).files.depth is None]
+    if entry.needs_depth and no_depth:
+        sid = no_depth[0]
+        raise ParcelDataError(f"model {entry.name!r} takes RGB-D input and needs depth, but {len(no_depth)} "
+                              f"scene(s) have none (first: {sid})",
+                              file=str(io.scene_dir(ds.data.root, sid) / "scene.json"), field="files.depth",
+                              hint="use an RGB model (yolov3_slim, imp_yolov3, ssd_r50, odmf) on RGB-only data")
+    if entry.modality == "rgbd" and not no_depth:
+        ds = DetectionDataset(args.data, args.split, modality="rgbd")  # use the depth where every scene has it
     results = predict_mod.predict_dataset(
         model, ds, device=args.device, batch_size=args.batch_size,
         progress=lambda it, total: progress(it, total=total, desc="predict", unit="batch"))
