@@ -1,2 +1,3 @@
-"""Reference models of the seeds (a later issue): one file per model family, a registry, builders,
-losses, channel pruning and one trainer. Empty in this version."""
+"""Reference models of the seeds: a registry (``registry``), one file per model family (``yolo``,
+``odmf``, ``ssd``, ``maskrcnn``), channel pruning (``prune``), one trainer (``trainer``), prediction
+to the results format (``predict``) and ONNX export (``export``). See docs/models.md."""

@@ -193,6 +193,20 @@ def _write_csv(history: list[dict], path: Path) -> None:
     io.atomic_write_bytes(path, pd.DataFrame(history).to_csv(index=False).encode())
 
 
+def _plain_record(out: Path) -> Callable[[dict], None]:
+    """run.yaml without the CLI's options (the Python API's default)."""
+    import platform
+    from importlib import metadata
+
+    import yaml
+
+    def write(extra: dict) -> None:
+        rec = {"command": "parceldata.models.trainer.train", "python": platform.python_version(),
+               "packages": {n: metadata.version(n) for n in ("parceldata", "torch", "torchvision", "numpy")}, **extra}
+        io.atomic_write_bytes(out / "run.yaml", yaml.safe_dump(rec, sort_keys=False).encode())
+    return write
+
+
 def validate(model: torch.nn.Module, ds: DetectionDataset, gt: dict, evaluate: Evaluate, device: str,
              batch_size: int) -> dict[str, float | None]:
     results = predict_mod.predict_dataset(model, ds, device=device, batch_size=batch_size)
@@ -268,12 +282,13 @@ def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = Fa
     elif last_path.exists():
         raise ParcelDataError("the run folder already holds a run", file=str(last_path),
                               hint="pass --resume to continue it, or choose another --out")
-    if record is not None:
-        record({"model": {"name": spec.model, "profile": spec.profile, "modality": modality,
-                          "config": config_to_dict(model_cfg)},
-                "train": config_to_dict(tc), "seed": spec.seed, "device": device,
-                "dataset": {"path": str(ds_root), "config_hash": dsi.manifest.source.config_hash,
-                            "train_scenes": len(train_ds), "val_scenes": len(val_ds) if val_ds else 0}})
+    if record is None:
+        record = _plain_record(out)
+    record({"model": {"name": spec.model, "profile": spec.profile, "modality": modality,
+                      "config": config_to_dict(model_cfg)},
+            "train": config_to_dict(tc), "seed": spec.seed, "device": device,
+            "dataset": {"path": str(ds_root), "config_hash": dsi.manifest.source.config_hash,
+                        "train_scenes": len(train_ds), "val_scenes": len(val_ds) if val_ds else 0}})
     if show_progress is None:
         show_progress = sys.stderr.isatty()
     stopped_early = False
