@@ -10,13 +10,13 @@ import dataclasses
 
 import pytest
 import torch
+from parceldata.models import trainer
+from parceldata.models.predict import predict_dataset
 
 from parceldata import io
 from parceldata.cli.train import _coco_bbox
 from parceldata.datasets import DetectionDataset
 from parceldata.exporters.coco import build_coco
-from parceldata.models import trainer
-from parceldata.models.predict import predict_dataset
 
 OVERRIDES = {"yolov3_slim": {"width": 0.125, "input_size": 128}, "imp_yolov3": {"width": 0.125, "input_size": 128},
              "odmf": {"width": 0.125, "input_size": 128}, "ssd_r50": {"input_size": 128}, "maskrcnn_rgbd": {}}
