@@ -24,9 +24,11 @@ OVERRIDES = {"yolov3_slim": {"width": 0.125, "input_size": 128}, "imp_yolov3": {
 
 @pytest.fixture(scope="module")
 def tiny4(tmp_path_factory):
-    from parceldata.testing import make_toy_dataset
+    from parceldata.cli import main
 
-    return make_toy_dataset(tmp_path_factory.mktemp("of") / "tiny4", n_scenes=4, seed=1)
+    out = tmp_path_factory.mktemp("of") / "tiny4"
+    assert main(["generate", "--out", str(out), "--scenes", "4", "--preset", "tiny"]) == 0
+    return out
 
 
 @pytest.mark.slow
