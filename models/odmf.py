@@ -44,7 +44,7 @@ class ODMFConfig:
     grid: tuple[int, int] = (8, 8)  # M x N cells of the global gradient feature
     box_loss: str = "giou"
     ignore_iou: float = 0.5
-    score_threshold: float = 0.01
+    score_threshold: float = 0.001  # as YOLO evaluates mAP (conf_thres 0.001)
     nms_iou: float = 0.45
     max_detections: int = 100
 

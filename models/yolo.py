@@ -56,7 +56,7 @@ class YoloConfig:
     lambda_f: float = 5e-4
     lambda_fixed: float = 1e-3
     ignore_iou: float = 0.5
-    score_threshold: float = 0.01
+    score_threshold: float = 0.001  # as YOLO evaluates mAP (conf_thres 0.001)
     nms_iou: float = 0.45
     max_detections: int = 100
     channels: tuple[tuple[str, int], ...] | None = None  # slot -> width, for pruned networks

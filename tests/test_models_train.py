@@ -102,9 +102,15 @@ def test_early_stopping_stops(toy_dataset, tmp_path):
 
 def test_prune_finetune_and_export_through_the_cli(toy_dataset, tmp_path, capsys):
     run, small, ft = tmp_path / "run", tmp_path / "p40", tmp_path / "ft"
-    # Three epochs of sparse training spread the BN gammas (at initialisation they are all 1).
     assert main(["train", "yolov3_slim", "--data", str(toy_dataset), "--out", str(run), "--profile", "smoke",
-                 "--epochs", "3"]) == 0
+                 "--epochs", "1"]) == 0
+    # A few smoke steps leave every BN gamma near its initial 1; spread them as sparse training would.
+    st = torch.load(run / "best.pt", weights_only=True)
+    g = torch.Generator().manual_seed(0)
+    for k, v in st["model"].items():
+        if k.endswith("bn.weight"):
+            st["model"][k] = torch.rand(v.shape, generator=g)
+    trainer.save_state(run / "best.pt", st)
     assert main(["prune", str(run), "--ratio", "0.4", "--out", str(small)]) == 0
     spec = json.loads((small / "prune.json").read_text())
     assert spec["params_after"] < spec["params_before"]
