@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
                                            "--seed", str(args.seed), "--preset", args.preset,
                                            "--workers", str(args.workers)])
     times["validate"] = _step("validate", ["validate", str(data)])
-    times["export"] = _step("export COCO", ["export", str(data), "--format", "coco", "--out", str(coco)])
+    times["export"] = _step("export COCO", ["export", str(data), "--format", "coco", "--out", str(coco), "--force"])
     from pycocotools.coco import COCO
 
     with contextlib.redirect_stdout(_io.StringIO()):

@@ -94,3 +94,13 @@ def test_a_wrong_path_gets_one_message_everywhere(argv, tmp_path, capsys):
     assert err == [f"error: {d}: no such folder: this is not a ParcelData dataset (check the path, or create a "
                    "dataset with `parceldata generate` or `parceldata import`)"]
     assert not d.exists()  # nothing was created at the wrong path
+
+
+def test_demo_runs_again_in_its_own_folder(tmp_path, capsys):
+    """`make demo` twice: the second run keeps the scenes and replaces the demo's own export."""
+    argv = ["demo", "--out", str(tmp_path / "demo"), "--scenes", "2", "--preset", "tiny", "--workers", "1"]
+    assert main(argv) == 0
+    first = (tmp_path / "demo" / "coco.json").read_bytes()
+    assert main(argv) == 0
+    assert (tmp_path / "demo" / "coco.json").read_bytes() == first
+    assert "demo finished" in capsys.readouterr().out
