@@ -106,28 +106,89 @@ class PhysicsConfig:
 
 
 @dataclass(frozen=True)
+class StructuredLightConfig:
+    """``kinect_v1`` (PrimeSense structured light), synth/sensor.py.
+
+    Axial noise after Nguyen, Izadi & Lovell 2012 (3DIMPVT), their Kinect fit:
+    sigma_z = a + b (z - z0)^2 + c / sqrt(z) * theta^2 / (pi/2 - theta)^2, metres (z in m, theta in rad).
+    Disparity quantisation z = f b / d, d on a 1/8-pixel grid (Khoshelham & Elberink 2012, Sensors 12(2)).
+    """
+
+    axial_a_m: float = 0.0012
+    axial_b_m: float = 0.0019  # per m^2
+    axial_z0_m: float = 0.4
+    axial_c_m: float = 0.0001  # m^1.5, divided by sqrt(z), times theta^2 / (pi/2 - theta)^2
+    quantization: str = "disparity"  # disparity (structured light) | mm
+    focal_baseline_px_m: float = 43.5  # f * b of the disparity model (Kinect v1: 580 px * 0.075 m)
+    disparity_step_px: float = 0.125  # 1/8 pixel sub-pixel disparity (Khoshelham & Elberink 2012)
+    min_range_m: float = 0.4
+    max_range_m: float = 4.5
+
+
+@dataclass(frozen=True)
+class TimeOfFlightConfig:
+    """``kinect_v2`` (continuous-wave time of flight), synth/sensor.py.
+
+    Axial noise after Fankhauser et al. 2015 ("Kinect v2 for Mobile Robot Navigation: Evaluation and
+    Modeling", ICAR), their indoor fit in mm with z in m and theta in rad:
+    sigma_z = 1.5 - 0.5 z + 0.3 z^2 + 0.1 z^(3/2) theta^2 / (pi/2 - theta)^2, i.e. nearly flat
+    (1.3-1.6 mm over 0.6-1.8 m) and rising at grazing incidence. No disparity steps (millimetre
+    output). Multipath in concave corners: a documented approximation (synth/sensor.py).
+    """
+
+    axial_a_m: float = 0.0015
+    axial_b_m: float = -0.0005  # per m
+    axial_c_m: float = 0.0003  # per m^2
+    axial_d_m: float = 0.0001  # per m^1.5, times theta^2 / (pi/2 - theta)^2
+    multipath_gain: float = 0.1  # bias = gain * how far a pixel lies behind its neighbourhood's mean depth
+    multipath_radius_m: float = 0.05  # neighbourhood (Gaussian sigma) on the surface, metres
+    multipath_max_m: float = 0.01  # cap of the multipath bias (about 1 cm)
+    min_range_m: float = 0.5  # Kinect v2 operating range 0.5-4.5 m
+    max_range_m: float = 4.5
+
+
+@dataclass(frozen=True)
+class ActiveStereoConfig:
+    """``realsense_d435`` (active infrared stereo), synth/sensor.py.
+
+    RMS depth error = z^2 * subpixel / (f * baseline) (Intel, "Tuning depth cameras for best
+    performance", D400 series; D435 baseline 50 mm, subpixel about 0.08 for a well-textured scene);
+    f is the depth image's focal length in pixels. Holes where the second imager (``baseline_m``
+    along the camera's +x) or the projector (``projector_offset_m`` along +x) does not see the point.
+    """
+
+    baseline_m: float = 0.05
+    subpixel_px: float = 0.08
+    projector_offset_m: float = 0.025  # the emitter sits between the two imagers
+    min_range_m: float = 0.2  # D435 min-Z is about 0.1-0.2 m depending on resolution
+    max_range_m: float = 10.0
+
+
+@dataclass(frozen=True)
 class SensorConfig:
-    """Depth sensor model (synth/sensor.py) and RGB noise."""
+    """Depth sensor models, one per camera model (synth/sensor.py), the effects they share, and RGB noise.
+
+    The scene's ``camera.model`` picks the section: ``kinect_v1``, ``kinect_v2`` or ``realsense_d435``.
+    """
 
     enabled: bool = True
-    # Axial noise, Nguyen, Izadi & Lovell 2012 (structured light):
-    # sigma_z = a + b (z - z0)^2 + c / sqrt(z) * theta^2 / (pi/2 - theta)^2, metres.
-    axial_a_m: float = 0.0012
-    axial_b_m: float = 0.0019
-    axial_z0_m: float = 0.4
-    axial_c_m: float = 0.0001
     edge_threshold_m: float = 0.02  # a depth jump larger than this between neighbours is an edge
     flying_pixel_prob: float = 0.35  # edge pixel takes a mix of fore- and background depth
     edge_dropout_prob: float = 0.25  # edge pixel gives no reading
     dark_threshold: float = 0.12  # luminance in [0, 1] below which a surface is dark
     dark_dropout_prob: float = 0.7
     grazing_deg: float = 78.0  # incidence angles beyond this give no reading
-    quantization: str = "disparity"  # disparity (structured light) | mm
-    focal_baseline_px_m: float = 43.5  # f * b of the disparity model (Kinect v1: 580 px * 0.075 m)
-    disparity_step_px: float = 0.125  # 1/8 pixel sub-pixel disparity (Khoshelham & Elberink 2012)
-    min_range_m: float = 0.4
-    max_range_m: float = 4.5
     rgb_noise_std: float = 2.0  # 8-bit levels at the reference lumens; grows as 1/sqrt(lumens)
+    kinect_v1: StructuredLightConfig = field(default_factory=StructuredLightConfig)
+    kinect_v2: TimeOfFlightConfig = field(default_factory=TimeOfFlightConfig)
+    realsense_d435: ActiveStereoConfig = field(default_factory=ActiveStereoConfig)
+
+    def model(self, name: str) -> StructuredLightConfig | TimeOfFlightConfig | ActiveStereoConfig:
+        """The section of camera model ``name``."""
+        if name not in CAMERA_MODELS:
+            raise ConfigError(f"no sensor model for camera model {name!r}; known: {', '.join(CAMERA_MODELS)}",
+                              field="camera.model")
+        return getattr(self, name)
 
 
 @dataclass(frozen=True)
@@ -316,14 +377,23 @@ def _check(cfg: GeneratorConfig, source: str) -> None:
     need(ph.drop_interval_steps >= 0, "physics.drop_interval_steps", "must be >= 0")
     need(ph.solver_iterations >= 1, "physics.solver_iterations", "must be >= 1")
     need(ph.rest_checks >= 1, "physics.rest_checks", "must be >= 1")
-    need(cfg.sensor.quantization in ("disparity", "mm"), "sensor.quantization",
-         f"is {cfg.sensor.quantization!r}; use 'disparity' or 'mm'")
+    need(cfg.sensor.kinect_v1.quantization in ("disparity", "mm"), "sensor.kinect_v1.quantization",
+         f"is {cfg.sensor.kinect_v1.quantization!r}; use 'disparity' or 'mm'")
     for k in ("flying_pixel_prob", "edge_dropout_prob", "dark_dropout_prob"):
         need(0.0 <= getattr(cfg.sensor, k) <= 1.0, f"sensor.{k}", "must be a probability in [0, 1]")
     need(cfg.sensor.flying_pixel_prob + cfg.sensor.edge_dropout_prob <= 1.0, "sensor.edge_dropout_prob",
          "flying_pixel_prob + edge_dropout_prob must not exceed 1")
-    need(0 < cfg.sensor.min_range_m < cfg.sensor.max_range_m, "sensor.min_range_m",
-         "must be positive and below max_range_m")
+    for name in CAMERA_MODELS:
+        sec = cfg.sensor.model(name)
+        need(0 < sec.min_range_m < sec.max_range_m, f"sensor.{name}.min_range_m",
+             "must be positive and below max_range_m")
+    sl, tof, st = cfg.sensor.kinect_v1, cfg.sensor.kinect_v2, cfg.sensor.realsense_d435
+    need(sl.focal_baseline_px_m > 0 and sl.disparity_step_px > 0, "sensor.kinect_v1.focal_baseline_px_m",
+         "focal_baseline_px_m and disparity_step_px must be positive")
+    need(tof.multipath_gain >= 0 and tof.multipath_radius_m > 0 and tof.multipath_max_m >= 0,
+         "sensor.kinect_v2.multipath_gain", "multipath_gain and multipath_max_m must be >= 0, multipath_radius_m > 0")
+    need(st.baseline_m > 0, "sensor.realsense_d435.baseline_m", "must be positive")
+    need(st.subpixel_px >= 0, "sensor.realsense_d435.subpixel_px", "must not be negative")
     for key in ("support_friction", "spinning_friction", "rolling_friction", "linear_damping", "angular_damping"):
         need(getattr(cfg.physics, key) >= 0, f"physics.{key}", "must not be negative")
     need(cfg.labels.cup_diameter_m > 0, "labels.cup_diameter_m", "must be positive")

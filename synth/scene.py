@@ -85,7 +85,7 @@ def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng:
     parcels, regions, _ = label_parcels(spec, poses, render.instances, render.depth_m, supports, cfg.labels)
     rgb = sensor.rgb_noise(render.rgb, spec.rgb_noise_std, rng)
     if cfg.sensor.enabled:
-        depth_sensor = sensor.sensor_depth(render.depth_m, render.rgb, K, cfg.sensor, rng)
+        depth_sensor = sensor.sensor_depth(render.depth_m, render.rgb, K, cfg.sensor, rng, model=spec.camera.model)
     else:
         depth_sensor = render.depth_m
     pick_order = None

@@ -20,24 +20,26 @@ def _flat(z: float) -> np.ndarray:
 
 def test_axial_noise_grows_with_distance_and_matches_the_model():
     cfg = load_config("default").sensor
-    no_quant = load_config(overrides={"sensor.quantization": "mm", "sensor.dark_dropout_prob": 0.0}).sensor
+    no_quant = load_config(overrides={"sensor.kinect_v1.quantization": "mm", "sensor.dark_dropout_prob": 0.0}).sensor
     rgb = np.full((150, 200, 3), 200, np.uint8)
     stds = []
     for z in (0.8, 2.0):
-        d = sensor_depth(_flat(z), rgb, K, no_quant, np.random.default_rng(0))
+        d = sensor_depth(_flat(z), rgb, K, no_quant, np.random.default_rng(0), model="kinect_v1")
         inner = d[20:-20, 20:-20]
         assert (inner > 0).all()
         stds.append(float(inner.std()))
         # Nguyen et al. 2012 at normal incidence: a + b (z - z0)^2 (+ the 1 mm rounding).
-        expect = float(axial_sigma(np.array(z), np.array(0.0), cfg))
+        expect = float(axial_sigma(np.array(z), np.array(0.0), cfg, model="kinect_v1"))
         assert stds[-1] == pytest.approx(np.sqrt(expect ** 2 + 0.001 ** 2 / 12), rel=0.1)
     assert stds[1] > 2 * stds[0]
 
 
 def test_disparity_quantisation_steps():
-    cfg = load_config(overrides={"sensor.axial_a_m": 0.0, "sensor.axial_b_m": 0.0, "sensor.axial_c_m": 0.0}).sensor
-    d = sensor_depth(_flat(1.0), np.full((150, 200, 3), 200, np.uint8), K, cfg, np.random.default_rng(0))
-    fb, step = cfg.focal_baseline_px_m, cfg.disparity_step_px
+    cfg = load_config(overrides={"sensor.kinect_v1.axial_a_m": 0.0, "sensor.kinect_v1.axial_b_m": 0.0,
+                                 "sensor.kinect_v1.axial_c_m": 0.0}).sensor
+    d = sensor_depth(_flat(1.0), np.full((150, 200, 3), 200, np.uint8), K, cfg, np.random.default_rng(0),
+                     model="kinect_v1")
+    fb, step = cfg.kinect_v1.focal_baseline_px_m, cfg.kinect_v1.disparity_step_px
     # z = f b / d with d on the 1/8-pixel grid: 1 m lies between two levels ~2.9 mm apart.
     levels = fb / (np.round(fb / 1.0 / step) * step)
     assert np.allclose(d[d > 0], levels)
@@ -51,7 +53,7 @@ def test_edges_dark_and_grazing_surfaces_lose_readings():
     rgb[:40, :40] = 5  # a dark patch
     edge, _ = depth_edges(z, cfg.edge_threshold_m)
     assert edge[:, 99:101].all() and edge.sum() == 2 * 150
-    d = sensor_depth(z, rgb, K, cfg, np.random.default_rng(1))
+    d = sensor_depth(z, rgb, K, cfg, np.random.default_rng(1), model="kinect_v1")
     assert (d[:40, :40] == 0).mean() > 0.5  # dark -> holes
     assert (d[60:, 40:90] > 0).all()  # bright, flat, away from edges -> readings
     e = d[:, 99:101][z[:, 99:101] > 0]
@@ -60,7 +62,7 @@ def test_edges_dark_and_grazing_surfaces_lose_readings():
     # A surface seen at grazing incidence: depth rising steeply along the columns.
     v, u = np.mgrid[0:150, 0:200]
     slope = 1.0 + 0.2 * u
-    assert (sensor_depth(slope, rgb * 0 + 200, K, cfg, np.random.default_rng(2))[10:-10, 10:-10] == 0).mean() > 0.9
+    assert (sensor_depth(slope, rgb * 0 + 200, K, cfg, np.random.default_rng(2), model="kinect_v1")[10:-10, 10:-10] == 0).mean() > 0.9
 
 
 def test_pick_labels_on_a_stack():

@@ -47,24 +47,41 @@ physics:
   rolling_friction: 0.0005
   linear_damping: 0.04
   angular_damping: 0.04
-sensor:
+sensor:                   # one model per camera model (docs/synth.md, "Depth")
   enabled: true
-  axial_a_m: 0.0012
-  axial_b_m: 0.0019
-  axial_z0_m: 0.4
-  axial_c_m: 0.0001
   edge_threshold_m: 0.02
   flying_pixel_prob: 0.35
   edge_dropout_prob: 0.25
   dark_threshold: 0.12
   dark_dropout_prob: 0.7
   grazing_deg: 78.0
-  quantization: disparity
-  focal_baseline_px_m: 43.5
-  disparity_step_px: 0.125
-  min_range_m: 0.4
-  max_range_m: 4.5
   rgb_noise_std: 2.0
+  kinect_v1:              # structured light: Nguyen et al. 2012, Khoshelham & Elberink 2012
+    axial_a_m: 0.0012
+    axial_b_m: 0.0019
+    axial_z0_m: 0.4
+    axial_c_m: 0.0001
+    quantization: disparity
+    focal_baseline_px_m: 43.5
+    disparity_step_px: 0.125
+    min_range_m: 0.4
+    max_range_m: 4.5
+  kinect_v2:              # time of flight: Fankhauser et al. 2015, Sarbolandi et al. 2015
+    axial_a_m: 0.0015
+    axial_b_m: -0.0005
+    axial_c_m: 0.0003
+    axial_d_m: 0.0001
+    multipath_gain: 0.1
+    multipath_radius_m: 0.05
+    multipath_max_m: 0.01
+    min_range_m: 0.5
+    max_range_m: 4.5
+  realsense_d435:         # active stereo: Intel D400 tuning guide
+    baseline_m: 0.05
+    subpixel_px: 0.08
+    projector_offset_m: 0.025
+    min_range_m: 0.2
+    max_range_m: 10.0
 labels:
   cup_diameter_m: 0.03
   min_occlusion_degree: 0.5
