@@ -62,7 +62,8 @@ def test_edges_dark_and_grazing_surfaces_lose_readings():
     # A surface seen at grazing incidence: depth rising steeply along the columns.
     v, u = np.mgrid[0:150, 0:200]
     slope = 1.0 + 0.2 * u
-    assert (sensor_depth(slope, rgb * 0 + 200, K, cfg, np.random.default_rng(2), model="kinect_v1")[10:-10, 10:-10] == 0).mean() > 0.9
+    d = sensor_depth(slope, rgb * 0 + 200, K, cfg, np.random.default_rng(2), model="kinect_v1")
+    assert (d[10:-10, 10:-10] == 0).mean() > 0.9
 
 
 def test_pick_labels_on_a_stack():
