@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import functools
 import os
+import struct
 import sys
 import tempfile
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 from parceldata.synth import assets
 from parceldata.synth.config import PhysicsConfig
@@ -206,6 +206,7 @@ class Simulator:
         self._body_of: dict[int, int] = {}  # instance id -> body id
         self._iid_of: dict[int, int] = {}  # body id -> instance id
         self._shape_of: dict[int, int] = {}  # instance id -> collision shape id
+        self._untextured: dict[int, tuple[int, ParcelSpec, int]] = {}  # instance id -> (body, spec, tile px)
         self.static_bodies: list[int] = []
 
     def reset(self) -> None:
@@ -270,16 +271,51 @@ class Simulator:
                 self.add_parcel(ps, visuals=visuals, texture_px=texture_px)
             else:
                 dropped.append(ps)
+        self._drop_all(dropped, visuals=visuals, texture_px=texture_px)
+
+    def _drop_all(self, dropped: list[ParcelSpec], *, visuals: bool, texture_px: int) -> None:
+        """Release ``dropped`` in order, each onto what lies under its footprint.
+
+        A parcel is released as soon as no parcel still falling (released, and not yet slower than
+        5 cm/s after at least 30 steps, nor ``drop_interval_steps`` old) is over or under its
+        footprint (its AABB, 2 cm margin): parcels over different parts of the bin fall together, one
+        over another lands first. The same commands in the same order give the same world in any
+        process, so this stays deterministic.
+        """
+        ph = self.physics
+        falling: list[tuple[int, int]] = []  # (body, steps since its release)
+        margin = 0.02
         for ps in dropped:
-            body = self.drop_parcel(ps, visuals=visuals, texture_px=texture_px)
-            # Let it land before the next one is released: until it is slow, at most drop_interval_steps.
-            done = 0
-            while done < self.physics.drop_interval_steps:
-                self.step(10)
-                done += 10
-                v, _ = self.pb.getBaseVelocity(body)
-                if done >= 30 and float(np.linalg.norm(v)) < 0.05:
+            lo, hi = _footprint(ps)
+            while falling:
+                overlapping = False
+                for body, _ in falling:
+                    blo, bhi = self.pb.getAABB(body)
+                    if (blo[0] - margin < hi[0] and lo[0] < bhi[0] + margin
+                            and blo[1] - margin < hi[1] and lo[1] < bhi[1] + margin):
+                        overlapping = True
+                        break
+                if not overlapping:
                     break
+                falling = self._fall(falling, 10)
+            body = self.drop_parcel(ps, visuals=visuals, texture_px=texture_px)
+            if ph.drop_interval_steps > 0:
+                falling.append((body, 0))
+        while falling:  # the last ones land before settling starts
+            falling = self._fall(falling, 10)
+
+    def _fall(self, falling: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
+        """Step ``n`` and return the parcels still falling (see :meth:`_drop_all`)."""
+        self.step(n)
+        still = []
+        for body, age in falling:
+            age += n
+            if age >= self.physics.drop_interval_steps:
+                continue
+            if age >= 30 and float(np.linalg.norm(self.pb.getBaseVelocity(body)[0])) < 0.05:
+                continue
+            still.append((body, age))
+        return still
 
     def drop_parcel(self, ps: ParcelSpec, *, visuals: bool = True, texture_px: int = 128) -> int:
         """Release a parcel ``ps.drop_gap_m`` above the highest parcel under its footprint (or the support)."""
@@ -325,27 +361,47 @@ class Simulator:
                                spinningFriction=ph.spinning_friction, rollingFriction=ph.rolling_friction,
                                linearDamping=ph.linear_damping, angularDamping=ph.angular_damping)
         if visuals:
-            label_tiles = (4,) if ps.shape.kind == "box" else (0,)
-            atlas = assets.make_texture(ps.texture, geo.mesh.atlas_tiles, texture_px, label_tiles=label_tiles)
-            tid = self.pb.loadTexture(self._write_texture(ps.instance_id, atlas))
-            self.pb.changeVisualShape(body, -1, textureUniqueId=tid, rgbaColor=[1, 1, 1, 1])
+            self._untextured[ps.instance_id] = (body, ps, texture_px)  # textured before the next render
         self._body_of[ps.instance_id] = body
         self._iid_of[body] = ps.instance_id
         self._shape_of[ps.instance_id] = col
         return body
 
     def remove_parcel(self, iid: int) -> None:
+        self._untextured.pop(iid, None)
         body = self._body_of.pop(iid)
         del self._iid_of[body]
         del self._shape_of[iid]
         self.pb.removeBody(body)
 
+    def _apply_textures(self) -> None:
+        """Give every parcel added since the last render its texture atlas.
+
+        Deferred to the render so that a rejected attempt (resampled before it is rendered) draws and
+        loads none. ``ER_TINY_RENDERER`` takes textures only from files (``loadTexture``;
+        ``changeTexture`` leaves its copy unchanged, measured), so the atlas goes through an
+        uncompressed TGA file: writing and loading it costs about a quarter of a PNG's, and it
+        renders the same pixels (stb_image reads both losslessly).
+        """
+        for iid, (body, ps, texture_px) in sorted(self._untextured.items()):
+            geo = assets.geometry(ps.shape)
+            label_tiles = (4,) if ps.shape.kind == "box" else (0,)
+            atlas = assets.texture_atlas(ps.texture, geo.mesh.atlas_tiles, texture_px, label_tiles=label_tiles)
+            tid = self.pb.loadTexture(self._write_texture(iid, atlas))
+            self.pb.changeVisualShape(body, -1, textureUniqueId=tid, rgbaColor=[1, 1, 1, 1])
+        self._untextured.clear()
+
     def _write_texture(self, iid: int, rgb: np.ndarray) -> str:
         # PyBullet loads textures only from files; each client gets its own temporary folder.
         if self._tmp is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="parceldata-tex-")
-        path = os.path.join(self._tmp.name, f"parcel{iid}.png")
-        cv2.imwrite(path, rgb[:, :, ::-1])
+        path = os.path.join(self._tmp.name, f"parcel{iid}.tga")
+        h, w = rgb.shape[:2]
+        # Uncompressed true-colour TGA (type 2), 24 bits BGR, rows from the top (descriptor bit 5).
+        header = struct.pack("<BBBHHBHHHHBB", 0, 0, 2, 0, 0, 0, 0, 0, w, h, 24, 0x20)
+        with open(path, "wb") as fh:
+            fh.write(header)
+            fh.write(np.ascontiguousarray(rgb[:, :, ::-1]).tobytes())
         return path
 
     def _write_obj(self, iid: int, m: assets.MeshData) -> str:
@@ -496,6 +552,7 @@ class Simulator:
         return np.asarray(pts, dtype=np.float64)
 
     def render(self, cam: CameraSpec, light: LightSpec | None, *, segmentation: bool = True) -> Render:
+        self._apply_textures()
         view, proj = opengl_matrices(cam, renderer="egl" if self._egl is not None else "tiny")
         kw = {}
         if light is not None:
@@ -524,6 +581,14 @@ class Simulator:
             obj = link = np.full((h, w), -1, np.int32)
             inst = np.zeros((h, w), np.uint16)
         return Render(rgb=rgb, depth_m=depth, instances=inst, object_ids=obj, link_ids=link)
+
+
+def _footprint(ps: ParcelSpec) -> tuple[np.ndarray, np.ndarray]:
+    """World xy (min, max) of a parcel's collision hull at its spec pose."""
+    R = np.asarray(p.getMatrixFromQuaternion(ps.quaternion_xyzw)).reshape(3, 3)
+    pts = assets.geometry(ps.shape).collision_vertices() @ R.T
+    c = np.asarray(ps.position[:2])
+    return pts[:, :2].min(axis=0) + c, pts[:, :2].max(axis=0) + c
 
 
 def pq_to_pose(pos, orn) -> np.ndarray:
