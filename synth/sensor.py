@@ -73,15 +73,24 @@ def surface_normals(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def incidence_angle(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) angle in radians between the viewing ray and the surface normal (pi/2 where unknown)."""
+    """(H, W) angle in radians between the viewing ray and the surface normal (pi/2 where unknown).
+
+    The normal is the cross product of the back-projected tangents, as in :func:`surface_normals`,
+    evaluated component by component (no (H, W, 3) stacks, no normalisation of the normals).
+    """
     h, w = depth_m.shape
     K = np.asarray(K, dtype=np.float64)
+    z = np.asarray(depth_m, dtype=np.float64)
     rx = ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :]
     ry = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None]
+    X, Y = rx * z, ry * z
+    ax, ay, az = np.gradient(X, axis=1), np.gradient(Y, axis=1), np.gradient(z, axis=1)
+    bx, by, bz = np.gradient(X, axis=0), np.gradient(Y, axis=0), np.gradient(z, axis=0)
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    known = (norm > 1e-12) & (z > 0)
     rn = np.sqrt(rx * rx + ry * ry + 1.0)
-    n = surface_normals(depth_m, K)
-    cos = np.abs(n[..., 0] * rx + n[..., 1] * ry + n[..., 2]) / rn
-    known = (n[..., 0] != 0) | (n[..., 1] != 0) | (n[..., 2] != 0)
+    cos = np.abs(nx * rx + ny * ry + nz) / (np.where(known, norm, 1.0) * rn)
     return np.where(known, np.arccos(np.clip(cos, 0.0, 1.0)), np.pi / 2)
 
 
@@ -112,18 +121,35 @@ def axial_sigma(z: np.ndarray, theta: np.ndarray, cfg: SensorConfig, *, model: s
 
 def multipath_bias(depth_m: np.ndarray, K: np.ndarray, sec: TimeOfFlightConfig) -> np.ndarray:
     """(H, W) non-negative metres added to a time-of-flight reading in concave corners (see the module
-    docstring): ``min(gain * max(0, z - mean_neighbourhood(z)), max)``, zero where there is no depth."""
+    docstring): ``min(gain * max(0, z - mean_neighbourhood(z)), max)``, zero where there is no depth.
+
+    The neighbourhood mean is a normalised Gaussian (holes excluded) of ``multipath_radius_m`` on the
+    surface at the scene's median depth; being smooth, it is computed on an image reduced by about a
+    quarter of its sigma (area averaging) and interpolated back, which keeps it exact on planes."""
     z = np.asarray(depth_m, dtype=np.float64)
     valid = z > 0
     if sec.multipath_gain <= 0 or sec.multipath_max_m <= 0 or not valid.any():
         return np.zeros_like(z)
+    h, w = z.shape
     f = float(np.asarray(K)[0, 0])
-    sigma_px = float(np.clip(f * sec.multipath_radius_m / float(np.median(z[valid])), 1.0, 60.0))
-    w = valid.astype(np.float64)
-    num = cv2.GaussianBlur(z * w, (0, 0), sigmaX=sigma_px, borderType=cv2.BORDER_REPLICATE)
-    den = cv2.GaussianBlur(w, (0, 0), sigmaX=sigma_px, borderType=cv2.BORDER_REPLICATE)
-    mean = np.where(den > 1e-6, num / np.maximum(den, 1e-6), z)
-    return np.where(valid, np.clip(sec.multipath_gain * (z - mean), 0.0, sec.multipath_max_m), 0.0)
+    z_ref = float(np.median(z[valid]))
+    sigma_px = float(np.clip(f * sec.multipath_radius_m / z_ref, 1.0, 60.0))
+    s = max(1, int(sigma_px // 4))
+    wgt = valid.astype(np.float32)
+    dz = np.where(valid, z - z_ref, 0.0).astype(np.float32)  # relative to the median: float32 keeps um
+    if s > 1:
+        size = (max(1, w // s), max(1, h // s))
+        dz = cv2.resize(dz, size, interpolation=cv2.INTER_AREA)
+        wgt = cv2.resize(wgt, size, interpolation=cv2.INTER_AREA)
+    sig = sigma_px * dz.shape[1] / w
+    num = cv2.GaussianBlur(dz, (0, 0), sigmaX=sig, borderType=cv2.BORDER_REPLICATE)
+    den = cv2.GaussianBlur(wgt, (0, 0), sigmaX=sig, borderType=cv2.BORDER_REPLICATE)
+    mean = np.where(den > 1e-6, num / np.maximum(den, np.float32(1e-6)), 0.0).astype(np.float32)
+    if s > 1:
+        mean = cv2.resize(mean, (w, h), interpolation=cv2.INTER_LINEAR)
+        den = cv2.resize(den, (w, h), interpolation=cv2.INTER_LINEAR)
+    behind = np.where(den > 1e-6, (z - z_ref) - mean.astype(np.float64), 0.0)
+    return np.where(valid, np.clip(sec.multipath_gain * behind, 0.0, sec.multipath_max_m), 0.0)
 
 
 def stereo_shadow(depth_m: np.ndarray, f_px: float, offset_m: float, *, frame: bool = True) -> np.ndarray:
