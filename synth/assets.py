@@ -204,15 +204,6 @@ def _pillow_mesh(shape: ShapeSpec) -> tuple[MeshData, float]:
 
 # ----------------------------------------------------------------------------------- textures ---
 
-@lru_cache(maxsize=64)
-def texture_atlas(tex: TextureSpec, atlas_tiles: tuple[int, int], tile_px: int, *,
-                  label_tiles: tuple[int, ...]) -> np.ndarray:
-    """Cached, read-only :func:`make_texture` (a pure function of its frozen arguments)."""
-    img = make_texture(tex, atlas_tiles, tile_px, label_tiles=label_tiles)
-    img.setflags(write=False)
-    return img
-
-
 def make_texture(tex: TextureSpec, atlas_tiles: tuple[int, int], tile_px: int, *,
                  label_tiles: tuple[int, ...]) -> np.ndarray:
     """(rows*T, cols*T, 3) uint8 RGB texture atlas; tile k sits at column k % cols, row k // cols.

@@ -386,7 +386,7 @@ class Simulator:
         for iid, (body, ps, texture_px) in sorted(self._untextured.items()):
             geo = assets.geometry(ps.shape)
             label_tiles = (4,) if ps.shape.kind == "box" else (0,)
-            atlas = assets.texture_atlas(ps.texture, geo.mesh.atlas_tiles, texture_px, label_tiles=label_tiles)
+            atlas = assets.make_texture(ps.texture, geo.mesh.atlas_tiles, texture_px, label_tiles=label_tiles)
             tid = self.pb.loadTexture(self._write_texture(iid, atlas))
             self.pb.changeVisualShape(body, -1, textureUniqueId=tid, rgbaColor=[1, 1, 1, 1])
         self._untextured.clear()
