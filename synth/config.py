@@ -148,6 +148,31 @@ class PickConfig:
 
 
 @dataclass(frozen=True)
+class GripperConfig:
+    """The suction gripper (synth/gripper.py), shared by the pick labels and the pick test.
+
+    Defaults: a 30 mm bellows cup (the labels' cup) on a vacuum of 70 kPa below ambient, a common
+    working point of vacuum ejectors (about 50 N of holding force on 30 mm).
+    """
+
+    cup_diameter_m: float = 0.03
+    bellows_compliance_m: float = 0.006  # axial stroke the bellows takes up across the rim (a tilt, a bump)
+    pressure_kpa: float = 70.0  # vacuum below ambient; holding force = pressure x cup area
+    seal_tolerance_m: float = 0.0015  # rim samples' largest distance from the rim's best-fit plane
+    flatness_m: float = 0.003  # surface inside the cup: largest distance from the rim's plane
+    friction: float = 0.5  # cup-surface friction against a shear load (tilted faces)
+    rim_samples: int = 24  # rays round the rim (and half as many on a ring at half the radius)
+    approach_m: float = 0.5  # length of the straight approach along -normal checked for obstacles
+    lift_height_m: float = 0.10  # pick test: lift straight up this far ...
+    lift_accel_mps2: float = 3.0  # ... on a smooth profile with this peak acceleration
+    hold_steps: int = 24  # pick test: steps held at the top before the transfer
+    follow_tolerance_m: float = 0.01  # the parcel "follows the cup" while its grasp point stays this close
+    place_zone: tuple[float, float, float] = (1.8, 0.0, 0.0)  # conveyor top centre (x, y, z), world; outside the bin
+    place_zone_half_m: tuple[float, float] = (0.3, 0.6)  # half extents of the belt (x across, y along it)
+    place_settle_steps: int = 120
+
+
+@dataclass(frozen=True)
 class OcclusionConfig:
     """Planted occluders for the occlusion suite (seed 003: targets about 50 % occluded)."""
 
@@ -168,6 +193,7 @@ class GeneratorConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     labels: PickRule = field(default_factory=PickRule)  # the pickable rule, shared with the importers
     pick: PickConfig = field(default_factory=PickConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
     occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     splits: dict[str, float] = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
 
@@ -335,6 +361,16 @@ def _check(cfg: GeneratorConfig, source: str) -> None:
     need(pk.solver_iterations >= 1, "pick.solver_iterations", "must be >= 1")
     need(pk.max_translation_mm > 0 and pk.max_rotation_deg > 0, "pick.max_translation_mm",
          "the stability thresholds must be positive")
+    g = cfg.gripper
+    for key in ("cup_diameter_m", "pressure_kpa", "seal_tolerance_m", "flatness_m", "approach_m", "lift_height_m",
+                "lift_accel_mps2", "follow_tolerance_m"):
+        need(getattr(g, key) > 0, f"gripper.{key}", "must be positive")
+    need(g.bellows_compliance_m >= 0 and g.friction >= 0, "gripper.bellows_compliance_m",
+         "compliance and friction must not be negative")
+    need(g.rim_samples >= 8, "gripper.rim_samples", "must be >= 8")
+    need(g.hold_steps >= 0 and g.place_settle_steps >= 1, "gripper.hold_steps",
+         "hold_steps must be >= 0 and place_settle_steps >= 1")
+    need(min(g.place_zone_half_m) > 0, "gripper.place_zone_half_m", "must be positive")
     if cfg.occlusion.target_degree is not None:
         need(0.05 <= cfg.occlusion.target_degree <= 0.95, "occlusion.target_degree",
              "must lie in [0.05, 0.95]")

@@ -93,6 +93,20 @@ class Render:
 
 
 @dataclass(frozen=True)
+class RayHit:
+    """The first body a ray meets: ``iid`` is the parcel's instance id, 0 for the floor or a support,
+    -1 when the ray hit nothing; ``fraction`` of the way from start to end; world position and normal."""
+
+    iid: int
+    fraction: float
+    position: tuple[float, float, float]
+    normal: tuple[float, float, float]
+
+
+MAX_RAYS = 16384  # rays per rayTestBatch call (pybullet's MAX_RAY_INTERSECTION_BATCH_SIZE)
+
+
+@dataclass(frozen=True)
 class SettleResult:
     steps: int
     at_rest: bool
@@ -388,10 +402,19 @@ class Simulator:
                                              collisionShapeB=self._shape_of[shape_of], collisionShapePositionB=pos,
                                              collisionShapeOrientationB=orn))
 
-    def attach_suction(self, iid: int, pos, orn) -> int:
-        """A fixed constraint between parcel ``iid`` and the world at (``pos``, ``orn``): the suction cup.
-        Returns its id for :meth:`move_suction` and :meth:`release_suction`."""
-        return self.pb.createConstraint(self._body_of[iid], -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
+    def attach_suction(self, iid: int, pos, orn, *, pivot_world=None) -> int:
+        """A fixed constraint between parcel ``iid`` and the world: the suction cup. Without
+        ``pivot_world`` it holds the parcel's origin at (``pos``, ``orn``); with it, it holds the parcel's
+        point now at ``pivot_world`` there (the cup's contact), the parcel keeping orientation ``orn``.
+        Returns its id for :meth:`move_suction`, :meth:`suction_load` and :meth:`release_suction`."""
+        body = self._body_of[iid]
+        local = [0.0, 0.0, 0.0]
+        if pivot_world is not None:
+            bpos, born = self.pb.getBasePositionAndOrientation(body)
+            R = np.asarray(p.getMatrixFromQuaternion(born)).reshape(3, 3)
+            local = (R.T @ (np.asarray(pivot_world, dtype=np.float64) - np.asarray(bpos))).tolist()
+            pos = list(pivot_world)
+        return self.pb.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], local, pos,
                                         childFrameOrientation=orn)
 
     def move_suction(self, constraint: int, pivot, orn, max_force_n: float) -> None:
@@ -400,6 +423,58 @@ class Simulator:
 
     def release_suction(self, constraint: int) -> None:
         self.pb.removeConstraint(constraint)
+
+    # ------------------------------------------------------------------------- for the gripper --
+    def ray_batch(self, starts: np.ndarray, ends: np.ndarray) -> list[RayHit]:
+        """Cast the rays ``starts[i] -> ends[i]`` ((N, 3) world points) against the collision shapes.
+
+        One ``rayTestBatch`` call; each ray reports the first body it meets (as :class:`RayHit`:
+        the parcel's instance id, 0 for the floor and the supports, -1 for nothing).
+        """
+        starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
+        ends = np.asarray(ends, dtype=np.float64).reshape(-1, 3)
+        out: list[RayHit] = []
+        for k in range(0, len(starts), MAX_RAYS):  # pybullet's batch limit
+            res = self.pb.rayTestBatch(starts[k:k + MAX_RAYS].tolist(), ends[k:k + MAX_RAYS].tolist())
+            for body, _link, frac, pos, normal in res:
+                iid = -1 if body < 0 else self._iid_of.get(body, 0)
+                out.append(RayHit(iid, float(frac), tuple(float(x) for x in pos), tuple(float(x) for x in normal)))
+        return out
+
+    def near_parcels(self, iid: int, distance: float) -> list[tuple[int, tuple[float, float, float]]]:
+        """Parcels within ``distance`` of parcel ``iid`` (``getClosestPoints``, no step needed), as
+        (instance id, unit normal from ``iid`` towards it), one entry per closest-point pair, sorted."""
+        body = self._body_of[iid]
+        out = []
+        for other, o_body in sorted(self._body_of.items()):
+            if other == iid:
+                continue
+            for cp in self.pb.getClosestPoints(bodyA=body, bodyB=o_body, distance=distance):
+                # contactNormalOnB points from B towards A: from the other parcel towards iid.
+                n = cp[7]
+                out.append((other, (-float(n[0]), -float(n[1]), -float(n[2]))))
+        return out
+
+    def mass(self, iid: int) -> float:
+        """Mass of parcel ``iid`` in kg (its centre of mass is the base position: ``createMultiBody``
+        puts the inertial frame at the base frame)."""
+        return float(self.pb.getDynamicsInfo(self._body_of[iid], -1)[0])
+
+    def suction_load(self, constraint: int) -> tuple[np.ndarray, np.ndarray]:
+        """(force (3,) N, moment (3,) N m) the suction constraint applied in the last step, world axes
+        (``getConstraintState``; the moment is about the cup's pivot)."""
+        s = self.pb.getConstraintState(constraint)
+        return np.array(s[:3], dtype=np.float64), np.array(s[3:6], dtype=np.float64)
+
+    def add_static_box(self, centre, half_extents, rgb=(0.2, 0.2, 0.22), *, visuals: bool = True) -> int:
+        """A fixed box (a conveyor section, an obstacle); it counts as support (id 0) for rays and contacts."""
+        col = self.pb.createCollisionShape(p.GEOM_BOX, halfExtents=list(half_extents))
+        vis = self.pb.createVisualShape(p.GEOM_BOX, halfExtents=list(half_extents),
+                                        rgbaColor=[*rgb, 1]) if visuals else -1
+        body = self.pb.createMultiBody(0, col, vis, basePosition=list(centre))
+        self.pb.changeDynamics(body, -1, lateralFriction=self.physics.support_friction)
+        self.static_bodies.append(body)
+        return body
 
     # -------------------------------------------------------------------------------- physics ---
     def step(self, n: int) -> None:
