@@ -1,12 +1,25 @@
-"""Physics-checked pick labels: lift each parcel with a suction model and measure how far the
-others move (``disturbance_if_removed``, ``safe_to_pick``), and a ``pick_order`` that removes
-parcels one after another without disturbing the rest.
+"""Physics-checked pick labels: lift each parcel with the suction gripper (``synth/gripper.py``) at
+its labelled grasp point and measure how far the others move (``disturbance_if_removed``,
+``safe_to_pick``), and a ``pick_order`` that removes parcels one after another, each one a pick a
+suction cup can make without disturbing the rest.
 
-The suction model is a fixed constraint between the parcel and the world whose pivot rises
-``lift_height_m`` over ``lift_steps`` steps with a force limit of ``max_force_n`` (as ravens'
-suction gripper attaches a fixed constraint). A pick is safe when every other parcel moved at most
-``max_translation_mm`` and rotated at most ``max_rotation_deg`` (10 mm and 10 degrees by default,
-as uoc-wim/palletizing_stability_benchmark counts an item stable).
+The lift attaches the gripper's fixed constraint at the labelled grasp point (the point where the
+cup goes; the sorting face's centre for a parcel with no visible face), whose pivot rises
+``lift_height_m`` over ``lift_steps`` steps with a force limit of ``max_force_n``. A pick is safe
+when every other parcel moved at most ``max_translation_mm`` and rotated at most
+``max_rotation_deg`` (10 mm and 10 degrees by default, as uoc-wim/palletizing_stability_benchmark
+counts an item stable).
+
+**The pick-order rule** (issue 9 section 6, datasets/README.md): at each step a parcel enters
+``pick_order`` only when
+
+1. nothing rests on it: no other parcel within ``REST_GAP_M`` above it (closest points whose
+   normal from it to the other points upwards, z > 0.3);
+2. its sorting face is exposed from above: the face normal lies within ``labels.max_face_tilt_deg``
+   of world up and the gripper's approach along the negative normal to its grasp point is clear;
+3. the gripper seals there and its vacuum holds the parcel's weight and moment
+   (:meth:`SuctionGripper.holds`);
+4. its lift is safe (as above).
 
 Cost (the trials used to cost as much as the rest of the scene):
 
@@ -35,13 +48,20 @@ from dataclasses import dataclass, replace
 import numpy as np
 from parceldata.synth import assets
 from parceldata.synth.config import GeneratorConfig
+from parceldata.synth.gripper import SuctionGripper
 from parceldata.synth.sim import Simulator, pq_to_pose
 from parceldata.synth.spec import SceneSpec
 
-from parceldata.schema import Disturbance
+from parceldata import camera
+from parceldata.schema import Disturbance, Parcel
 
 CLEAR_MARGIN_M = 0.005  # a parcel's box grown by this much: farther apart, two parcels cannot touch
 CHECK_EVERY = 4  # steps between two early-exit checks during a trial
+REST_GAP_M = 0.002  # another parcel this close above a parcel rests on it
+RESTS_NORMAL_Z = 0.3
+
+# instance id -> (grasp point, outward face normal), both in the parcel's own frame
+Grasps = dict[int, tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -85,6 +105,40 @@ def _overlap(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray])
     return bool((a[0] <= b[1]).all() and (b[0] <= a[1]).all())
 
 
+def face_centre_grasps(spec: SceneSpec, poses: dict[int, np.ndarray]) -> Grasps:
+    """Each parcel's sorting-face centre and outward normal (parcel frame): the grasp of a parcel whose
+    face is not seen. A soft parcel's centre lies on its sheet."""
+    from parceldata.synth.labelling import sorting_face_region
+
+    out: Grasps = {}
+    for q in spec.parcels:
+        geo = assets.geometry(q.shape)
+        region = sorting_face_region(geo, poses[q.instance_id])
+        out[q.instance_id] = (geo.picking_rectangle(region, 0.0).mean(axis=0), geo.outward_normal(region))
+    return out
+
+
+def label_grasps(spec: SceneSpec, poses: dict[int, np.ndarray], parcels: list[Parcel] | tuple[Parcel, ...]) -> Grasps:
+    """The labelled grasp of every parcel in its own frame: ``grasp.point_cam`` (the cup's point) with the
+    sorting face's normal, or the face centre (:func:`face_centre_grasps`) when there is none."""
+    out = face_centre_grasps(spec, poses)
+    T_wc = np.asarray(spec.camera.T_world_cam, dtype=np.float64)
+    for q in parcels:
+        if q.grasp is None or q.grasp.point_cam is None:
+            continue
+        T = poses[q.instance_id]
+        pw = camera.transform(T_wc, np.asarray(q.grasp.point_cam, dtype=np.float64)[None])[0]
+        out[q.instance_id] = ((pw - T[:3, 3]) @ T[:3, :3], out[q.instance_id][1])
+    return out
+
+
+def grasp_world(grasps: Grasps, iid: int, pos, orn) -> tuple[np.ndarray, np.ndarray]:
+    """Parcel ``iid``'s grasp (point, outward normal) in the world, the parcel at (pos, orn)."""
+    T = pq_to_pose(pos, orn)
+    local, n = grasps[iid]
+    return T[:3, :3] @ local + T[:3, 3], T[:3, :3] @ n
+
+
 PQ = tuple[tuple[float, float, float], tuple[float, float, float, float]]  # PyBullet's (position, quaternion xyzw)
 
 
@@ -95,9 +149,11 @@ class _Trials:
     putting a parcel back at a recorded pose is exact (no round trip through a matrix).
     """
 
-    def __init__(self, spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig) -> None:
+    def __init__(self, spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig, grasps: Grasps) -> None:
         self.cfg = cfg
+        self.grasps = grasps
         self.sim = Simulator(replace(cfg.physics, solver_iterations=cfg.pick.solver_iterations))
+        self.gripper = SuctionGripper(cfg.gripper, self.sim, {q.instance_id: q.shape for q in spec.parcels})
         self.count = self.skipped = 0
         # Collision points in the parcel frame: a box's corners, a pillow's hull vertices.
         self.points: dict[int, np.ndarray] = {}
@@ -170,12 +226,13 @@ class _Trials:
             self.skipped += 1
             return Disturbance(0.0, 0.0), {i: v for i, v in state.items() if i != target}
         pos, orn = state[target]
-        con = s.attach_suction(target, list(pos), list(orn))
+        g, _ = grasp_world(self.grasps, target, pos, orn)
+        con = s.attach_suction(target, list(g), list(orn), pivot_world=list(g))
         calm = 0
         total = pk.lift_steps + pk.hold_steps
         for k in range(1, total + 1):
             if k <= pk.lift_steps:
-                pivot = [pos[0], pos[1], pos[2] + pk.lift_height_m * k / pk.lift_steps]
+                pivot = [g[0], g[1], g[2] + pk.lift_height_m * k / pk.lift_steps]
                 s.move_suction(con, pivot, list(orn), pk.max_force_n)
             s.step(1)
             if k % CHECK_EVERY == 0 and k < total:
@@ -193,6 +250,26 @@ class _Trials:
         return (disturbance(_matrices(state), _matrices(after), target),
                 {i: v for i, v in after.items() if i != target})
 
+    def reachable(self, state: dict[int, PQ], target: int) -> str | None:
+        """Why ``target`` may not enter the pick order now (rules 1-3 of the module docstring), or None."""
+        s, g = self.sim, self.gripper
+        self._set_state(state)
+        for other, n in s.near_parcels(target, REST_GAP_M):
+            if n[2] > RESTS_NORMAL_Z:
+                return f"parcel {other} rests on it"
+        point, normal = grasp_world(self.grasps, target, *state[target])
+        if float(normal[2]) < np.cos(np.radians(self.cfg.labels.max_face_tilt_deg)):
+            return "its sorting face does not face up"
+        clear, blocker = g.approach_clear(point, normal, target)
+        if not clear:
+            return "the approach is blocked"
+        seal = g.seal(point, normal)
+        if not seal.ok or seal.parcel != target:
+            return f"no seal ({seal.detail})"
+        if not g.holds(target, seal.contact_world, normal):
+            return "the vacuum cannot hold it"
+        return None
+
     def remove(self, iid: int) -> None:
         self.sim.remove_parcel(iid)
 
@@ -204,16 +281,18 @@ def _matrices(state: dict[int, PQ]) -> dict[int, np.ndarray]:
     return {i: pq_to_pose(*v) for i, v in state.items()}
 
 
-def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig) -> PickLabels:
-    """Disturbance and safety of lifting each parcel from the settled scene, and a safe pick order.
+def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig,
+                grasps: Grasps | None = None) -> PickLabels:
+    """Disturbance and safety of lifting each parcel from the settled scene at its grasp, and a pick order.
 
-    Every first-pass trial starts from the same resettled poses. pick_order (greedy): from the
-    current scene, try the remaining parcels, those found safe in the last scene first and higher
-    ones first among equals; the first safe lift is taken, that parcel is removed and the others
-    keep the poses the trial left them in. The order stops when no remaining parcel lifts safely
-    or ``pick.max_order_trials`` extra trials are spent.
+    ``grasps`` (:func:`label_grasps`) are the labelled grasps; None takes every face's centre. Every
+    first-pass trial starts from the same resettled poses. pick_order (greedy): from the current
+    scene, try the remaining parcels, those found safe in the last scene first and higher ones first
+    among equals; the first that passes the pick-order rule (module docstring) and lifts safely is
+    taken, that parcel is removed and the others keep the poses the trial left them in. The order
+    stops when no remaining parcel qualifies or ``pick.max_order_trials`` extra trials are spent.
     """
-    trials = _Trials(spec, poses, cfg)
+    trials = _Trials(spec, poses, cfg, face_centre_grasps(spec, poses) if grasps is None else grasps)
     try:
         ids = [q.instance_id for q in spec.parcels]
         start = trials.ref
@@ -230,6 +309,8 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
                 cands = sorted(state, key=lambda i: (not last_safe.get(i, False), -state[i][0][2], i))
                 chosen = None
                 for c in cands:
+                    if trials.reachable(state, c) is not None:
+                        continue
                     if c not in known:
                         if budget <= 0:
                             break

@@ -90,9 +90,9 @@ def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng:
         depth_sensor = render.depth_m
     pick_order = None
     if cfg.pick.enabled:
-        from parceldata.synth.pick import pick_labels
+        from parceldata.synth.pick import label_grasps, pick_labels
 
-        pl = pick_labels(spec, poses, cfg)
+        pl = pick_labels(spec, poses, cfg, label_grasps(spec, poses, parcels))
         parcels = [replace(q, disturbance_if_removed=pl.disturbance[q.instance_id],
                            safe_to_pick=pl.safe[q.instance_id]) for q in parcels]
         pick_order = pl.order
