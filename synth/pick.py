@@ -330,3 +330,28 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
                           skipped=trials.skipped)
     finally:
         trials.close()
+
+
+def next_pick(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig, grasps: Grasps,
+              ranking: list[int]) -> tuple[int | None, dict[int, str]]:
+    """The ground-truth pick label of the scene as it is now: the first parcel of ``ranking`` that
+    may enter the pick order (the rule of the module docstring: nothing on it, face exposed from
+    above, seal and vacuum, a safe lift), in a collision-only world built from ``poses``.
+
+    Returns (that parcel or None, why each parcel tried before it was refused).
+    """
+    trials = _Trials(spec, poses, cfg, grasps)
+    why: dict[int, str] = {}
+    try:
+        start = trials.ref
+        for c in ranking:
+            reason = trials.reachable(start, c)
+            if reason is None:
+                d, _ = trials.lift(start, c)
+                if is_safe(d, cfg):
+                    return c, why
+                reason = f"its lift moves others ({d.max_translation_mm:.0f} mm, {d.max_rotation_deg:.0f} deg)"
+            why[c] = reason
+        return None, why
+    finally:
+        trials.close()

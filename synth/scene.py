@@ -83,11 +83,7 @@ def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng:
             scene_id: str, split: str, seed: int, steps: int, rejected: list[str]) -> GeneratedScene:
     K = np.asarray(spec.camera.K)
     parcels, regions, _ = label_parcels(spec, poses, render.instances, render.depth_m, supports, cfg.labels)
-    rgb = sensor.rgb_noise(render.rgb, spec.rgb_noise_std, rng)
-    if cfg.sensor.enabled:
-        depth_sensor = sensor.sensor_depth(render.depth_m, render.rgb, K, cfg.sensor, rng)
-    else:
-        depth_sensor = render.depth_m
+    rgb, depth_sensor = sensor_images(cfg, spec, render, rng)
     pick_order = None
     if cfg.pick.enabled:
         from parceldata.synth.pick import label_grasps, pick_labels
@@ -114,6 +110,16 @@ def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng:
                             depth_clean=camera.metres_to_depth_png(render.depth_m),
                             instances=render.instances, regions=regions)
     return GeneratedScene(scene=scene, arrays=arrays, resamples=len(rejected))
+
+
+def sensor_images(cfg: GeneratorConfig, spec: SceneSpec, render, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's view of a clean render: (RGB with noise (H, W, 3) uint8, sensor depth (H, W) metres,
+    0 = no reading), drawing from ``rng`` (the generator and the pick test share this)."""
+    rgb = sensor.rgb_noise(render.rgb, spec.rgb_noise_std, rng)
+    if cfg.sensor.enabled:
+        return rgb, sensor.sensor_depth(render.depth_m, render.rgb, np.asarray(spec.camera.K), cfg.sensor, rng)
+    return rgb, render.depth_m
 
 
 def plant_occluders(sim: Simulator, spec: SceneSpec, cfg: GeneratorConfig, rng: np.random.Generator
