@@ -19,7 +19,7 @@ counts an item stable).
    of world up and the gripper's approach along the negative normal to its grasp point is clear;
 3. the gripper seals there and its vacuum holds the parcel's weight and moment
    (:meth:`SuctionGripper.holds`);
-4. its lift is safe (as above).
+4. its lift is safe (as above) and the seal holds the measured load all the way (snags included).
 
 Cost (the trials used to cost as much as the rest of the scene):
 
@@ -155,6 +155,7 @@ class _Trials:
         self.sim = Simulator(replace(cfg.physics, solver_iterations=cfg.pick.solver_iterations))
         self.gripper = SuctionGripper(cfg.gripper, self.sim, {q.instance_id: q.shape for q in spec.parcels})
         self.count = self.skipped = 0
+        self.held: dict[int, bool] = {}
         # Collision points in the parcel frame: a box's corners, a pillow's hull vertices.
         self.points: dict[int, np.ndarray] = {}
         for q in spec.parcels:
@@ -219,22 +220,37 @@ class _Trials:
         """Lift ``target`` from the scene made of the parcels in ``state`` (at rest).
 
         Returns the others' largest motion and their state afterwards (``target`` left out).
+        ``self.held[target]`` records whether the gripper's seal held the load on the way (the
+        measured constraint load against :meth:`SuctionGripper.load_ok`, mean of 4 steps; a lift that
+        is not simulated is checked statically, :meth:`SuctionGripper.holds`).
         """
-        pk, s = self.cfg.pick, self.sim
+        pk, s, grip = self.cfg.pick, self.sim, self.gripper
         self._set_state(state)
+        pos, orn = state[target]
+        g, normal = grasp_world(self.grasps, target, pos, orn)
         if self._path_clear(state, target, pk.lift_height_m):
             self.skipped += 1
+            self.held[target] = grip.holds(target, g, normal)
             return Disturbance(0.0, 0.0), {i: v for i, v in state.items() if i != target}
-        pos, orn = state[target]
-        g, _ = grasp_world(self.grasps, target, pos, orn)
         con = s.attach_suction(target, list(g), list(orn), pivot_world=list(g))
         calm = 0
         total = pk.lift_steps + pk.hold_steps
+        n = normal / np.linalg.norm(normal)
+        window: list[float] = []
+        held = True
         for k in range(1, total + 1):
             if k <= pk.lift_steps:
-                pivot = [g[0], g[1], g[2] + pk.lift_height_m * k / pk.lift_steps]
+                x = k / pk.lift_steps  # smoothstep: no jump in velocity, as the gripper's lift
+                pivot = [g[0], g[1], g[2] + pk.lift_height_m * (3 * x * x - 2 * x ** 3)]
                 s.move_suction(con, pivot, list(orn), pk.max_force_n)
             s.step(1)
+            if held:
+                f, mom = s.suction_load(con)
+                axial = max(float(f @ n), 0.0)
+                window = [*window[-3:], axial + float(np.linalg.norm(mom - (mom @ n) * n)) / grip.radius_m]
+                shear = float(np.linalg.norm(f - (f @ n) * n))
+                if len(window) == 4 and not grip.load_ok(sum(window) / 4, 0.0, shear):
+                    held = False
             if k % CHECK_EVERY == 0 and k < total:
                 if self._others_at_rest(target):
                     now = self.read()
@@ -246,6 +262,7 @@ class _Trials:
                     calm = 0
         after = self.read()
         s.release_suction(con)
+        self.held[target] = held
         self.count += 1
         return (disturbance(_matrices(state), _matrices(after), target),
                 {i: v for i, v in after.items() if i != target})
@@ -297,6 +314,7 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
         ids = [q.instance_id for q in spec.parcels]
         start = trials.ref
         first: dict[int, tuple[Disturbance, dict[int, PQ]]] = {i: trials.lift(start, i) for i in ids}
+        held = dict(trials.held)
         dist = {i: first[i][0] for i in ids}
         safe = {i: is_safe(dist[i], cfg) for i in ids}
         order: list[int] = []
@@ -317,7 +335,8 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
                         budget -= 1
                         known[c] = trials.lift(state, c)
                         last_safe[c] = is_safe(known[c][0], cfg)
-                    if is_safe(known[c][0], cfg):
+                        held[c] = trials.held[c]
+                    if is_safe(known[c][0], cfg) and held[c]:
                         chosen = c
                         break
                 if chosen is None:
@@ -325,7 +344,7 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
                 order.append(chosen)
                 trials.remove(chosen)
                 state = known[chosen][1]
-                known = {}
+                known, held = {}, {}
         return PickLabels(disturbance=dist, safe=safe, order=tuple(order), trials=trials.count,
                           skipped=trials.skipped)
     finally:
@@ -348,9 +367,10 @@ def next_pick(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfi
             reason = trials.reachable(start, c)
             if reason is None:
                 d, _ = trials.lift(start, c)
-                if is_safe(d, cfg):
+                if is_safe(d, cfg) and trials.held[c]:
                     return c, why
-                reason = f"its lift moves others ({d.max_translation_mm:.0f} mm, {d.max_rotation_deg:.0f} deg)"
+                reason = ("the seal does not hold it on the way up" if not trials.held[c] else
+                          f"its lift moves others ({d.max_translation_mm:.0f} mm, {d.max_rotation_deg:.0f} deg)")
             why[c] = reason
         return None, why
     finally:
