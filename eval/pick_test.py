@@ -39,12 +39,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from parceldata import camera, io, masks
-from parceldata.errors import ConfigError
 from parceldata.eval import grasp as grasp_mod
 from parceldata.eval import order as order_mod
 from parceldata.eval import stability
+
+from parceldata import camera, io, masks
+from parceldata.errors import ConfigError
 from parceldata.formats import picklog
 
 POLICIES: tuple[str, ...] = ("oracle", "heuristic", "random")
@@ -426,7 +426,8 @@ def _pct(x: float | None) -> str:
 def summary_markdown(s: dict[str, Any]) -> str:
     c = s["compute_s"]
     lines = [
-        f"# Pick test: policy `{s['policy']}`, order `{s['order'] or 'default'}`, preset `{s['preset']}`, seed {s['seed']}",
+        f"# Pick test: policy `{s['policy']}`, order `{s['order'] or 'default'}`, preset `{s['preset']}`, "
+        f"seed {s['seed']}",
         "",
         "| metric | value |", "| --- | --- |",
         f"| rounds | {s['rounds']} |", f"| picks attempted | {s['picks']} |",

@@ -269,7 +269,8 @@ class SuctionGripper:
                     s.release_suction(con)
                     self._con = None
                     s.step(24)  # let it fall away from the cup
-                    return LiftResult(False, k + 24, peak, f"seal broke at {peak:.1f} N of {self.holding_force_n:.1f} N")
+                    return LiftResult(False, k + 24, peak,
+                                      f"seal broke at {peak:.1f} N of {self.holding_force_n:.1f} N")
             if k % 8 == 0 or k == steps + hold:
                 g = self._grasp_point_now(iid, pos, orn, c)
                 if float(np.linalg.norm(g - np.array([c[0], c[1], c[2] + z]))) > follow:

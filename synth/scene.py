@@ -81,7 +81,6 @@ def generate_scene(cfg: GeneratorConfig, *, scene_id: str, split: str, seed: int
 
 def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng: np.random.Generator, *,
             scene_id: str, split: str, seed: int, steps: int, rejected: list[str]) -> GeneratedScene:
-    K = np.asarray(spec.camera.K)
     parcels, regions, _ = label_parcels(spec, poses, render.instances, render.depth_m, supports, cfg.labels)
     rgb, depth_sensor = sensor_images(cfg, spec, render, rng)
     pick_order = None

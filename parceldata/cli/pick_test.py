@@ -25,7 +25,8 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     who.add_argument("--policy", choices=["oracle", "heuristic", "random"],
                      help="oracle: ground-truth labels of the current scene; heuristic: face centre of the highest "
                           "visible parcel; random: a random visible parcel")
-    who.add_argument("--model", metavar="PIPELINE", help="a perception pipeline file (models part 2; not yet available)")
+    who.add_argument("--model", metavar="PIPELINE",
+                     help="a perception pipeline file (models part 2; not yet available)")
     p.add_argument("--order", choices=["rsdnn", "vsmt", "vsmf"], default=None,
                    help="sorting-order strategy (default: vsmf for the oracle, highest first for the heuristic; "
                         "random ignores it)")
