@@ -357,8 +357,16 @@ def next_pick(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfi
     may enter the pick order (the rule of the module docstring: nothing on it, face exposed from
     above, seal and vacuum, a safe lift), in a collision-only world built from ``poses``.
 
+    The trial lift is the pick test's: the scene's solver iterations, the gripper's lift height, its
+    smoothstep time (peak ``gripper.lift_accel_mps2``), and a hold as long as its hold and place.
+
     Returns (that parcel or None, why each parcel tried before it was refused).
     """
+    g = cfg.gripper
+    lift_steps = max(1, int(np.ceil(np.sqrt(6.0 * g.lift_height_m / g.lift_accel_mps2) / cfg.physics.timestep_s)))
+    cfg = replace(cfg, pick=replace(cfg.pick, solver_iterations=cfg.physics.solver_iterations,
+                                    lift_height_m=g.lift_height_m, lift_steps=lift_steps,
+                                    hold_steps=g.hold_steps + g.place_settle_steps))
     trials = _Trials(spec, poses, cfg, grasps)
     why: dict[int, str] = {}
     try:
