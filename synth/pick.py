@@ -1,12 +1,25 @@
-"""Physics-checked pick labels: lift each parcel with a suction model and measure how far the
-others move (``disturbance_if_removed``, ``safe_to_pick``), and a ``pick_order`` that removes
-parcels one after another without disturbing the rest.
+"""Physics-checked pick labels: lift each parcel with the suction gripper (``synth/gripper.py``) at
+its labelled grasp point and measure how far the others move (``disturbance_if_removed``,
+``safe_to_pick``), and a ``pick_order`` that removes parcels one after another, each one a pick a
+suction cup can make without disturbing the rest.
 
-The suction model is a fixed constraint between the parcel and the world whose pivot rises
-``lift_height_m`` over ``lift_steps`` steps with a force limit of ``max_force_n`` (as ravens'
-suction gripper attaches a fixed constraint). A pick is safe when every other parcel moved at most
-``max_translation_mm`` and rotated at most ``max_rotation_deg`` (10 mm and 10 degrees by default,
-as uoc-wim/palletizing_stability_benchmark counts an item stable).
+The lift attaches the gripper's fixed constraint at the labelled grasp point (the point where the
+cup goes; the sorting face's centre for a parcel with no visible face), whose pivot rises
+``lift_height_m`` over ``lift_steps`` steps with a force limit of ``max_force_n``. A pick is safe
+when every other parcel moved at most ``max_translation_mm`` and rotated at most
+``max_rotation_deg`` (10 mm and 10 degrees by default, as uoc-wim/palletizing_stability_benchmark
+counts an item stable).
+
+**The pick-order rule** (issue 9 section 6, datasets/README.md): at each step a parcel enters
+``pick_order`` only when
+
+1. nothing rests on it: no other parcel within ``REST_GAP_M`` above it (closest points whose
+   normal from it to the other points upwards, z > 0.3);
+2. its sorting face is exposed from above: the face normal lies within ``labels.max_face_tilt_deg``
+   of world up and the gripper's approach along the negative normal to its grasp point is clear;
+3. the gripper seals there and its vacuum holds the parcel's weight and moment
+   (:meth:`SuctionGripper.holds`);
+4. its lift is safe (as above) and the seal holds the measured load all the way (snags included).
 
 Cost (the trials used to cost as much as the rest of the scene):
 
@@ -35,13 +48,20 @@ from dataclasses import dataclass, replace
 import numpy as np
 from parceldata.synth import assets
 from parceldata.synth.config import GeneratorConfig
+from parceldata.synth.gripper import SuctionGripper
 from parceldata.synth.sim import Simulator, pq_to_pose
 from parceldata.synth.spec import SceneSpec
 
-from parceldata.schema import Disturbance
+from parceldata import camera
+from parceldata.schema import Disturbance, Parcel
 
 CLEAR_MARGIN_M = 0.005  # a parcel's box grown by this much: farther apart, two parcels cannot touch
 CHECK_EVERY = 4  # steps between two early-exit checks during a trial
+REST_GAP_M = 0.002  # another parcel this close above a parcel rests on it
+RESTS_NORMAL_Z = 0.3
+
+# instance id -> (grasp point, outward face normal), both in the parcel's own frame
+Grasps = dict[int, tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -85,6 +105,40 @@ def _overlap(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray])
     return bool((a[0] <= b[1]).all() and (b[0] <= a[1]).all())
 
 
+def face_centre_grasps(spec: SceneSpec, poses: dict[int, np.ndarray]) -> Grasps:
+    """Each parcel's sorting-face centre and outward normal (parcel frame): the grasp of a parcel whose
+    face is not seen. A soft parcel's centre lies on its sheet."""
+    from parceldata.synth.labelling import sorting_face_region
+
+    out: Grasps = {}
+    for q in spec.parcels:
+        geo = assets.geometry(q.shape)
+        region = sorting_face_region(geo, poses[q.instance_id])
+        out[q.instance_id] = (geo.picking_rectangle(region, 0.0).mean(axis=0), geo.outward_normal(region))
+    return out
+
+
+def label_grasps(spec: SceneSpec, poses: dict[int, np.ndarray], parcels: list[Parcel] | tuple[Parcel, ...]) -> Grasps:
+    """The labelled grasp of every parcel in its own frame: ``grasp.point_cam`` (the cup's point) with the
+    sorting face's normal, or the face centre (:func:`face_centre_grasps`) when there is none."""
+    out = face_centre_grasps(spec, poses)
+    T_wc = np.asarray(spec.camera.T_world_cam, dtype=np.float64)
+    for q in parcels:
+        if q.grasp is None or q.grasp.point_cam is None:
+            continue
+        T = poses[q.instance_id]
+        pw = camera.transform(T_wc, np.asarray(q.grasp.point_cam, dtype=np.float64)[None])[0]
+        out[q.instance_id] = ((pw - T[:3, 3]) @ T[:3, :3], out[q.instance_id][1])
+    return out
+
+
+def grasp_world(grasps: Grasps, iid: int, pos, orn) -> tuple[np.ndarray, np.ndarray]:
+    """Parcel ``iid``'s grasp (point, outward normal) in the world, the parcel at (pos, orn)."""
+    T = pq_to_pose(pos, orn)
+    local, n = grasps[iid]
+    return T[:3, :3] @ local + T[:3, 3], T[:3, :3] @ n
+
+
 PQ = tuple[tuple[float, float, float], tuple[float, float, float, float]]  # PyBullet's (position, quaternion xyzw)
 
 
@@ -95,10 +149,13 @@ class _Trials:
     putting a parcel back at a recorded pose is exact (no round trip through a matrix).
     """
 
-    def __init__(self, spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig) -> None:
+    def __init__(self, spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig, grasps: Grasps) -> None:
         self.cfg = cfg
+        self.grasps = grasps
         self.sim = Simulator(replace(cfg.physics, solver_iterations=cfg.pick.solver_iterations))
+        self.gripper = SuctionGripper(cfg.gripper, self.sim, {q.instance_id: q.shape for q in spec.parcels})
         self.count = self.skipped = 0
+        self.held: dict[int, bool] = {}
         # Collision points in the parcel frame: a box's corners, a pillow's hull vertices.
         self.points: dict[int, np.ndarray] = {}
         for q in spec.parcels:
@@ -163,21 +220,37 @@ class _Trials:
         """Lift ``target`` from the scene made of the parcels in ``state`` (at rest).
 
         Returns the others' largest motion and their state afterwards (``target`` left out).
+        ``self.held[target]`` records whether the gripper's seal held the load on the way (the
+        measured constraint load against :meth:`SuctionGripper.load_ok`, mean of 4 steps; a lift that
+        is not simulated is checked statically, :meth:`SuctionGripper.holds`).
         """
-        pk, s = self.cfg.pick, self.sim
+        pk, s, grip = self.cfg.pick, self.sim, self.gripper
         self._set_state(state)
+        pos, orn = state[target]
+        g, normal = grasp_world(self.grasps, target, pos, orn)
         if self._path_clear(state, target, pk.lift_height_m):
             self.skipped += 1
+            self.held[target] = grip.holds(target, g, normal)
             return Disturbance(0.0, 0.0), {i: v for i, v in state.items() if i != target}
-        pos, orn = state[target]
-        con = s.attach_suction(target, list(pos), list(orn))
+        con = s.attach_suction(target, list(g), list(orn), pivot_world=list(g))
         calm = 0
         total = pk.lift_steps + pk.hold_steps
+        n = normal / np.linalg.norm(normal)
+        window: list[float] = []
+        held = True
         for k in range(1, total + 1):
             if k <= pk.lift_steps:
-                pivot = [pos[0], pos[1], pos[2] + pk.lift_height_m * k / pk.lift_steps]
+                x = k / pk.lift_steps  # smoothstep: no jump in velocity, as the gripper's lift
+                pivot = [g[0], g[1], g[2] + pk.lift_height_m * (3 * x * x - 2 * x ** 3)]
                 s.move_suction(con, pivot, list(orn), pk.max_force_n)
             s.step(1)
+            if held:
+                f, mom = s.suction_load(con)
+                axial = max(float(f @ n), 0.0)
+                window = [*window[-3:], axial + float(np.linalg.norm(mom - (mom @ n) * n)) / grip.radius_m]
+                shear = float(np.linalg.norm(f - (f @ n) * n))
+                if len(window) == 4 and not grip.load_ok(sum(window) / 4, 0.0, shear):
+                    held = False
             if k % CHECK_EVERY == 0 and k < total:
                 if self._others_at_rest(target):
                     now = self.read()
@@ -189,9 +262,30 @@ class _Trials:
                     calm = 0
         after = self.read()
         s.release_suction(con)
+        self.held[target] = held
         self.count += 1
         return (disturbance(_matrices(state), _matrices(after), target),
                 {i: v for i, v in after.items() if i != target})
+
+    def reachable(self, state: dict[int, PQ], target: int) -> str | None:
+        """Why ``target`` may not enter the pick order now (rules 1-3 of the module docstring), or None."""
+        s, g = self.sim, self.gripper
+        self._set_state(state)
+        for other, n in s.near_parcels(target, REST_GAP_M):
+            if n[2] > RESTS_NORMAL_Z:
+                return f"parcel {other} rests on it"
+        point, normal = grasp_world(self.grasps, target, *state[target])
+        if float(normal[2]) < np.cos(np.radians(self.cfg.labels.max_face_tilt_deg)):
+            return "its sorting face does not face up"
+        clear, blocker = g.approach_clear(point, normal, target)
+        if not clear:
+            return "the approach is blocked"
+        seal = g.seal(point, normal)
+        if not seal.ok or seal.parcel != target:
+            return f"no seal ({seal.detail})"
+        if not g.holds(target, seal.contact_world, normal):
+            return "the vacuum cannot hold it"
+        return None
 
     def remove(self, iid: int) -> None:
         self.sim.remove_parcel(iid)
@@ -204,20 +298,23 @@ def _matrices(state: dict[int, PQ]) -> dict[int, np.ndarray]:
     return {i: pq_to_pose(*v) for i, v in state.items()}
 
 
-def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig) -> PickLabels:
-    """Disturbance and safety of lifting each parcel from the settled scene, and a safe pick order.
+def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig,
+                grasps: Grasps | None = None) -> PickLabels:
+    """Disturbance and safety of lifting each parcel from the settled scene at its grasp, and a pick order.
 
-    Every first-pass trial starts from the same resettled poses. pick_order (greedy): from the
-    current scene, try the remaining parcels, those found safe in the last scene first and higher
-    ones first among equals; the first safe lift is taken, that parcel is removed and the others
-    keep the poses the trial left them in. The order stops when no remaining parcel lifts safely
-    or ``pick.max_order_trials`` extra trials are spent.
+    ``grasps`` (:func:`label_grasps`) are the labelled grasps; None takes every face's centre. Every
+    first-pass trial starts from the same resettled poses. pick_order (greedy): from the current
+    scene, try the remaining parcels, those found safe in the last scene first and higher ones first
+    among equals; the first that passes the pick-order rule (module docstring) and lifts safely is
+    taken, that parcel is removed and the others keep the poses the trial left them in. The order
+    stops when no remaining parcel qualifies or ``pick.max_order_trials`` extra trials are spent.
     """
-    trials = _Trials(spec, poses, cfg)
+    trials = _Trials(spec, poses, cfg, face_centre_grasps(spec, poses) if grasps is None else grasps)
     try:
         ids = [q.instance_id for q in spec.parcels]
         start = trials.ref
         first: dict[int, tuple[Disturbance, dict[int, PQ]]] = {i: trials.lift(start, i) for i in ids}
+        held = dict(trials.held)
         dist = {i: first[i][0] for i in ids}
         safe = {i: is_safe(dist[i], cfg) for i in ids}
         order: list[int] = []
@@ -230,13 +327,16 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
                 cands = sorted(state, key=lambda i: (not last_safe.get(i, False), -state[i][0][2], i))
                 chosen = None
                 for c in cands:
+                    if trials.reachable(state, c) is not None:
+                        continue
                     if c not in known:
                         if budget <= 0:
                             break
                         budget -= 1
                         known[c] = trials.lift(state, c)
                         last_safe[c] = is_safe(known[c][0], cfg)
-                    if is_safe(known[c][0], cfg):
+                        held[c] = trials.held[c]
+                    if is_safe(known[c][0], cfg) and held[c]:
                         chosen = c
                         break
                 if chosen is None:
@@ -244,8 +344,42 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
                 order.append(chosen)
                 trials.remove(chosen)
                 state = known[chosen][1]
-                known = {}
+                known, held = {}, {}
         return PickLabels(disturbance=dist, safe=safe, order=tuple(order), trials=trials.count,
                           skipped=trials.skipped)
+    finally:
+        trials.close()
+
+
+def next_pick(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig, grasps: Grasps,
+              ranking: list[int]) -> tuple[int | None, dict[int, str]]:
+    """The ground-truth pick label of the scene as it is now: the first parcel of ``ranking`` that
+    may enter the pick order (the rule of the module docstring: nothing on it, face exposed from
+    above, seal and vacuum, a safe lift), in a collision-only world built from ``poses``.
+
+    The trial lift is the pick test's: the scene's solver iterations, the gripper's lift height, its
+    smoothstep time (peak ``gripper.lift_accel_mps2``), and a hold as long as its hold and place.
+
+    Returns (that parcel or None, why each parcel tried before it was refused).
+    """
+    g = cfg.gripper
+    lift_steps = max(1, int(np.ceil(np.sqrt(6.0 * g.lift_height_m / g.lift_accel_mps2) / cfg.physics.timestep_s)))
+    cfg = replace(cfg, pick=replace(cfg.pick, solver_iterations=cfg.physics.solver_iterations,
+                                    lift_height_m=g.lift_height_m, lift_steps=lift_steps,
+                                    hold_steps=g.hold_steps + g.place_settle_steps))
+    trials = _Trials(spec, poses, cfg, grasps)
+    why: dict[int, str] = {}
+    try:
+        start = trials.ref
+        for c in ranking:
+            reason = trials.reachable(start, c)
+            if reason is None:
+                d, _ = trials.lift(start, c)
+                if is_safe(d, cfg) and trials.held[c]:
+                    return c, why
+                reason = ("the seal does not hold it on the way up" if not trials.held[c] else
+                          f"its lift moves others ({d.max_translation_mm:.0f} mm, {d.max_rotation_deg:.0f} deg)")
+            why[c] = reason
+        return None, why
     finally:
         trials.close()

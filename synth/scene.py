@@ -81,18 +81,13 @@ def generate_scene(cfg: GeneratorConfig, *, scene_id: str, split: str, seed: int
 
 def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng: np.random.Generator, *,
             scene_id: str, split: str, seed: int, steps: int, rejected: list[str]) -> GeneratedScene:
-    K = np.asarray(spec.camera.K)
     parcels, regions, _ = label_parcels(spec, poses, render.instances, render.depth_m, supports, cfg.labels)
-    rgb = sensor.rgb_noise(render.rgb, spec.rgb_noise_std, rng)
-    if cfg.sensor.enabled:
-        depth_sensor = sensor.sensor_depth(render.depth_m, render.rgb, K, cfg.sensor, rng, model=spec.camera.model)
-    else:
-        depth_sensor = render.depth_m
+    rgb, depth_sensor = sensor_images(cfg, spec, render, rng)
     pick_order = None
     if cfg.pick.enabled:
-        from parceldata.synth.pick import pick_labels
+        from parceldata.synth.pick import label_grasps, pick_labels
 
-        pl = pick_labels(spec, poses, cfg)
+        pl = pick_labels(spec, poses, cfg, label_grasps(spec, poses, parcels))
         parcels = [replace(q, disturbance_if_removed=pl.disturbance[q.instance_id],
                            safe_to_pick=pl.safe[q.instance_id]) for q in parcels]
         pick_order = pl.order
@@ -114,6 +109,17 @@ def _finish(cfg: GeneratorConfig, spec: SceneSpec, poses, supports, render, rng:
                             depth_clean=camera.metres_to_depth_png(render.depth_m),
                             instances=render.instances, regions=regions)
     return GeneratedScene(scene=scene, arrays=arrays, resamples=len(rejected))
+
+
+def sensor_images(cfg: GeneratorConfig, spec: SceneSpec, render, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's view of a clean render: (RGB with noise (H, W, 3) uint8, sensor depth (H, W) metres,
+    0 = no reading), drawing from ``rng`` (the generator and the pick test share this)."""
+    rgb = sensor.rgb_noise(render.rgb, spec.rgb_noise_std, rng)
+    if cfg.sensor.enabled:
+        return rgb, sensor.sensor_depth(render.depth_m, render.rgb, np.asarray(spec.camera.K), cfg.sensor, rng,
+                                        model=spec.camera.model)
+    return rgb, render.depth_m
 
 
 def plant_occluders(sim: Simulator, spec: SceneSpec, cfg: GeneratorConfig, rng: np.random.Generator
