@@ -163,7 +163,7 @@ def _rank(order: str, positions: np.ndarray, normals: np.ndarray, heights: np.nd
     return np.argsort(-heights, kind="stable")  # "height": highest first
 
 
-def choose_oracle(obs: _Observation, gen, ptc: PickTestConfig) -> Choice | None:
+def choose_oracle(obs: _Observation, gen, ptc: PickTestConfig, grip) -> Choice | None:
     from parceldata.synth.pick import label_grasps, next_pick
 
     T_wc = np.asarray(obs.spec.camera.T_world_cam)
@@ -176,7 +176,7 @@ def choose_oracle(obs: _Observation, gen, ptc: PickTestConfig) -> Choice | None:
     occ = np.array([q.occlusion_degree or 0.0 for q in cands])
     idx = _rank(ptc.order or "vsmf", pts, normals, pts[:, 2], occ, np.ones(len(cands)), ptc.k)
     grasps = label_grasps(obs.spec, obs.poses, obs.parcels)
-    iid, _ = next_pick(obs.spec, obs.poses, gen, grasps, [cands[i].instance_id for i in idx])
+    iid, _ = next_pick(grip, obs.spec, gen, grasps, [cands[i].instance_id for i in idx])
     if iid is None:
         return None
     T = obs.poses[iid]
@@ -226,17 +226,6 @@ def choose_random(obs: _Observation, rng: np.random.Generator) -> Choice | None:
 
 # --------------------------------------------------------------------------------------- a round --
 
-def _motion(before: dict[int, np.ndarray], after: dict[int, np.ndarray]) -> tuple[float, float]:
-    from parceldata.synth.pick import rotation_deg
-
-    tr = rot = 0.0
-    for iid, Tb in before.items():
-        if iid in after:
-            tr = max(tr, float(np.linalg.norm(after[iid][:3, 3] - Tb[:3, 3])) * 1000.0)
-            rot = max(rot, rotation_deg(Tb[:3, :3], after[iid][:3, :3]))
-    return tr, rot
-
-
 def _settled_scene(gen, rng: np.random.Generator):
     from parceldata.synth.scene import GenerationError, settled_spec
     from parceldata.synth.sim import Simulator
@@ -253,6 +242,7 @@ def _settled_scene(gen, rng: np.random.Generator):
 def run_round(ptc: PickTestConfig, index: int, rrd_dir: str | Path | None = None) -> RoundResult:
     """Play round ``index``; writes ``rrd_dir/round_<index>.rrd`` when given and ``ptc.rerun``."""
     from parceldata.synth.gripper import SuctionGripper
+    from parceldata.synth.pick import execute_pick
     from parceldata.synth.seeds import scene_seed
 
     gen = generator_config(ptc)
@@ -267,7 +257,6 @@ def run_round(ptc: PickTestConfig, index: int, rrd_dir: str | Path | None = None
     try:
         grip = SuctionGripper(gen.gripper, sim, {q.instance_id: q.shape for q in spec.parcels})
         present = [q.instance_id for q in spec.parcels]
-        sup = spec.support
         picks: list[picklog.Pick] = []
         fails, end = 0, "step_limit"
         obs = _Observation(gen, spec, sim, present, rng)
@@ -281,7 +270,7 @@ def run_round(ptc: PickTestConfig, index: int, rrd_dir: str | Path | None = None
                 break
             t1 = time.perf_counter()
             if ptc.policy == "oracle":
-                choice = choose_oracle(obs, gen, ptc)
+                choice = choose_oracle(obs, gen, ptc, grip)
             elif ptc.policy == "heuristic":
                 choice = choose_heuristic(obs, policy_rng, ptc)
             else:
@@ -290,32 +279,14 @@ def run_round(ptc: PickTestConfig, index: int, rrd_dir: str | Path | None = None
             if choice is None:
                 end = "no_candidate"
                 break
-            before_poses = {i: T for i, T in obs.poses.items() if i in present}
             boxes_before = obs.amodal_boxes()
             t2 = time.perf_counter()
-            attempt = grip.pick(choice.point_world, choice.normal_world, choice.target)
-            sim.settle()
-            # A parcel thrown out of the workspace is lost: it leaves the world and cannot be sorted.
-            (x0, y0), (x1, y1) = sup.workspace_min, sup.workspace_max
-            m = gen.physics.workspace_margin_m
-            lost = []
-            for iid, T in sorted(sim.poses().items()):
-                x, y, z = T[:3, 3]
-                if not (x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m) or z < sup.floor_z - m:
-                    sim.remove_parcel(iid)
-                    lost.append(iid)
+            out = execute_pick(grip, spec, gen, choice.point_world, choice.normal_world, choice.target)
+            attempt, picked, success, cause = out.attempt, out.picked, out.success, out.cause
             present = sim.parcel_ids()
             timing.simulation_s += time.perf_counter() - t2
             obs_after = _Observation(gen, spec, sim, present, rng)
             timing.rendering_s += obs_after.render_s
-            picked = attempt.picked if attempt.picked is not None else choice.target
-            others_before = {i: T for i, T in before_poses.items() if i != picked}
-            tr, rot = _motion(others_before, obs_after.poses)
-            success, cause = attempt.success, attempt.cause
-            if success and attempt.picked != choice.target:
-                success, cause = False, "wrong_parcel"
-            elif success and (lost or tr > gen.pick.max_translation_mm or rot > gen.pick.max_rotation_deg):
-                success, cause = False, "disturbance"
             picks.append(picklog.Pick(picked=int(picked), success=bool(success),
                                       boxes_before=boxes_before, boxes_after=obs_after.amodal_boxes(),
                                       target=int(choice.target), cause=cause, cycle_s=round(attempt.cycle_s, 4)))

@@ -291,15 +291,19 @@ class SuctionGripper:
             self.sim.release_suction(self._con)
             self._con = None
 
+    def ensure_conveyor(self) -> None:
+        """Add the conveyor (a static box at ``place_zone``) to the world unless it is there already."""
+        if self._conveyor is None:
+            cx, cy, cz = self.cfg.place_zone
+            hx, hy = self.cfg.place_zone_half_m
+            self._conveyor = self.sim.add_static_box((cx, cy, cz - 0.02), (hx, hy, 0.02), visuals=True)
+
     def place(self, iid: int) -> tuple[bool, int]:
         """Carry ``iid`` to the conveyor, release it 1 cm above the belt, let it settle, check it lies
         on the belt and take it away. Returns (placed, simulation steps)."""
         cfg, s = self.cfg, self.sim
         self.release()
-        if self._conveyor is None:
-            cx, cy, cz = cfg.place_zone
-            hx, hy = cfg.place_zone_half_m
-            self._conveyor = s.add_static_box((cx, cy, cz - 0.02), (hx, hy, 0.02), visuals=True)
+        self.ensure_conveyor()
         pos, orn = s.base_states()[iid]
         shape = self.shapes[iid]
         pts = assets.geometry(shape).collision_vertices()

@@ -48,7 +48,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from parceldata.synth import assets
 from parceldata.synth.config import GeneratorConfig
-from parceldata.synth.gripper import SuctionGripper
+from parceldata.synth.gripper import PickAttempt, SuctionGripper
 from parceldata.synth.sim import Simulator, pq_to_pose
 from parceldata.synth.spec import SceneSpec
 
@@ -269,29 +269,36 @@ class _Trials:
 
     def reachable(self, state: dict[int, PQ], target: int) -> str | None:
         """Why ``target`` may not enter the pick order now (rules 1-3 of the module docstring), or None."""
-        s, g = self.sim, self.gripper
         self._set_state(state)
-        for other, n in s.near_parcels(target, REST_GAP_M):
-            if n[2] > RESTS_NORMAL_Z:
-                return f"parcel {other} rests on it"
-        point, normal = grasp_world(self.grasps, target, *state[target])
-        if float(normal[2]) < np.cos(np.radians(self.cfg.labels.max_face_tilt_deg)):
-            return "its sorting face does not face up"
-        clear, blocker = g.approach_clear(point, normal, target)
-        if not clear:
-            return "the approach is blocked"
-        seal = g.seal(point, normal)
-        if not seal.ok or seal.parcel != target:
-            return f"no seal ({seal.detail})"
-        if not g.holds(target, seal.contact_world, normal):
-            return "the vacuum cannot hold it"
-        return None
+        return refusal(self.gripper, self.cfg, self.grasps, state, target)
 
     def remove(self, iid: int) -> None:
         self.sim.remove_parcel(iid)
 
     def close(self) -> None:
         self.sim.close()
+
+
+def refusal(grip: SuctionGripper, cfg: GeneratorConfig, grasps: Grasps, state: dict[int, PQ],
+            target: int) -> str | None:
+    """Why ``target`` may not enter the pick order (rules 1-3 of the module docstring) in the gripper's
+    world, its parcels at ``state``; None when it may."""
+    s = grip.sim
+    for other, n in s.near_parcels(target, REST_GAP_M):
+        if n[2] > RESTS_NORMAL_Z:
+            return f"parcel {other} rests on it"
+    point, normal = grasp_world(grasps, target, *state[target])
+    if float(normal[2]) < np.cos(np.radians(cfg.labels.max_face_tilt_deg)):
+        return "its sorting face does not face up"
+    clear, _blocker = grip.approach_clear(point, normal, target)
+    if not clear:
+        return "the approach is blocked"
+    seal = grip.seal(point, normal)
+    if not seal.ok or seal.parcel != target:
+        return f"no seal ({seal.detail})"
+    if not grip.holds(target, seal.contact_world, normal):
+        return "the vacuum cannot hold it"
+    return None
 
 
 def _matrices(state: dict[int, PQ]) -> dict[int, np.ndarray]:
@@ -351,35 +358,102 @@ def pick_labels(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorCon
         trials.close()
 
 
-def next_pick(spec: SceneSpec, poses: dict[int, np.ndarray], cfg: GeneratorConfig, grasps: Grasps,
-              ranking: list[int]) -> tuple[int | None, dict[int, str]]:
-    """The ground-truth pick label of the scene as it is now: the first parcel of ``ranking`` that
-    may enter the pick order (the rule of the module docstring: nothing on it, face exposed from
-    above, seal and vacuum, a safe lift), in a collision-only world built from ``poses``.
+@dataclass(frozen=True)
+class PickOutcome:
+    """A pick run in the world and judged as the pick test judges it (:func:`execute_pick`)."""
 
-    The trial lift is the pick test's: the scene's solver iterations, the gripper's lift height, its
-    smoothstep time (peak ``gripper.lift_accel_mps2``), and a hold as long as its hold and place.
+    attempt: PickAttempt
+    success: bool
+    cause: str | None
+    picked: int  # the parcel the cup took (the target when it took none)
+    lost: tuple[int, ...]  # parcels thrown out of the workspace (removed from the world)
+    moved_mm: float  # the others' largest translation ...
+    moved_deg: float  # ... and rotation, from before the pick to after the settle
+
+
+def execute_pick(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, point_world, normal_world,
+                 target: int) -> PickOutcome:
+    """Run the gripper (:meth:`SuctionGripper.pick`) at a grasp, let the rest settle, take out the
+    parcels thrown out of the workspace and judge the pick: it succeeds when the cup placed
+    ``target`` on the conveyor and no other parcel moved beyond ``pick.max_translation_mm`` /
+    ``pick.max_rotation_deg`` or was lost. The pick test's step and the oracle's trial (:func:`next_pick`)."""
+    sim = grip.sim
+    before = sim.poses()
+    attempt = grip.pick(point_world, normal_world, target)
+    sim.settle()
+    sup, m = spec.support, cfg.physics.workspace_margin_m
+    (x0, y0), (x1, y1) = sup.workspace_min, sup.workspace_max
+    lost = []
+    for iid, T in sorted(sim.poses().items()):
+        x, y, z = T[:3, 3]
+        if not (x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m) or z < sup.floor_z - m:
+            sim.remove_parcel(iid)
+            lost.append(iid)
+    after = sim.poses()
+    picked = attempt.picked if attempt.picked is not None else target
+    tr = rot = 0.0
+    for iid, Tb in before.items():
+        if iid != picked and iid in after:
+            tr = max(tr, float(np.linalg.norm(after[iid][:3, 3] - Tb[:3, 3])) * 1000.0)
+            rot = max(rot, rotation_deg(Tb[:3, :3], after[iid][:3, :3]))
+    success, cause = attempt.success, attempt.cause
+    if success and attempt.picked != target:
+        success, cause = False, "wrong_parcel"
+    elif success and (lost or tr > cfg.pick.max_translation_mm or rot > cfg.pick.max_rotation_deg):
+        success, cause = False, "disturbance"
+    return PickOutcome(attempt, bool(success), cause, int(picked), tuple(lost), tr, rot)
+
+
+def _restore(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, state: dict[int, PQ], last: int) -> None:
+    """Put the world back to ``state``: every parcel of it present (``last`` re-added at the end of the
+    world's body list, any other one missing re-added before it), at its recorded pose with zero
+    velocity, and no cached contact (:meth:`Simulator.forget_contacts`)."""
+    sim = grip.sim
+    specs = {q.instance_id: q for q in spec.parcels}
+    present = set(sim.parcel_ids())
+    if last in present:
+        sim.remove_parcel(last)
+        present.discard(last)
+    for iid in [*sorted(set(state) - present - {last}), last]:
+        sim.add_parcel(specs[iid], texture_px=cfg.parcels.texture_px, pose=pq_to_pose(*state[iid]))
+    for iid, (pos, orn) in sorted(state.items()):
+        sim.set_base_state(iid, pos, orn)
+    sim.forget_contacts()
+
+
+def next_pick(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, grasps: Grasps,
+              ranking: list[int]) -> tuple[int | None, dict[int, str]]:
+    """The ground-truth pick label of the scene as it is now in the gripper's world: the first parcel
+    of ``ranking`` that may enter the pick order (rules 1-3 of the module docstring: nothing rests on
+    it, face exposed from above, seal and vacuum) and whose pick succeeds (rule 4, judged as the pick
+    test judges it: :func:`execute_pick`).
+
+    The trial is the real pick in the same world: the world's parcels are recorded
+    (``base_states``), each trial starts from them (the trial's parcel moved to the end of the body
+    list, every parcel back at its recorded pose with zero velocity, no cached contact) and runs the
+    gripper's approach, seal, measured-load lift, hold and place and the settle, and the world is put
+    back the same way after it. This is no ``restoreState`` (bullet3 #3993, #4387): the same calls
+    happen in the same order in any process. On return the world is in the state the chosen parcel's
+    trial started from, so the pick that follows repeats its trial.
 
     Returns (that parcel or None, why each parcel tried before it was refused).
     """
-    g = cfg.gripper
-    lift_steps = max(1, int(np.ceil(np.sqrt(6.0 * g.lift_height_m / g.lift_accel_mps2) / cfg.physics.timestep_s)))
-    cfg = replace(cfg, pick=replace(cfg.pick, solver_iterations=cfg.physics.solver_iterations,
-                                    lift_height_m=g.lift_height_m, lift_steps=lift_steps,
-                                    hold_steps=g.hold_steps + g.place_settle_steps))
-    trials = _Trials(spec, poses, cfg, grasps)
+    sim = grip.sim
+    grip.ensure_conveyor()
+    state = sim.base_states()
     why: dict[int, str] = {}
-    try:
-        start = trials.ref
-        for c in ranking:
-            reason = trials.reachable(start, c)
-            if reason is None:
-                d, _ = trials.lift(start, c)
-                if is_safe(d, cfg) and trials.held[c]:
-                    return c, why
-                reason = ("the seal does not hold it on the way up" if not trials.held[c] else
-                          f"its lift moves others ({d.max_translation_mm:.0f} mm, {d.max_rotation_deg:.0f} deg)")
-            why[c] = reason
-        return None, why
-    finally:
-        trials.close()
+    for c in ranking:
+        if c not in state:
+            continue
+        reason = refusal(grip, cfg, grasps, state, c)
+        if reason is None:
+            _restore(grip, spec, cfg, state, c)
+            point, normal = grasp_world(grasps, c, *state[c])
+            out = execute_pick(grip, spec, cfg, point, normal, c)
+            _restore(grip, spec, cfg, state, c)
+            if out.success:
+                return c, why
+            reason = (f"its trial pick fails: {out.cause} ({out.attempt.detail}; others moved "
+                      f"{out.moved_mm:.1f} mm, {out.moved_deg:.1f} deg)")
+        why[c] = reason
+    return None, why

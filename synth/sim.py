@@ -446,6 +446,23 @@ class Simulator:
         self.pb.resetBasePositionAndOrientation(body, pos, orn)
         self.pb.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
 
+    def forget_contacts(self) -> None:
+        """Drop every cached contact (the solver's warm-start impulses) without moving anything.
+
+        Each parcel is moved far from everything else (its own spot), one collision detection pass
+        removes every overlapping pair and its contact manifold, and each parcel goes back to its
+        exact (position, quaternion) with zero velocity. The next step then meets every contact
+        afresh, as after a reset to recorded poses in a world with no history: the pick test's
+        oracle uses it so that its trial pick and the real pick start from the same state.
+        """
+        states = self.base_states()
+        for k, iid in enumerate(states):
+            self.pb.resetBasePositionAndOrientation(self._body_of[iid], [1000.0 + 10.0 * k, 1000.0, 1000.0],
+                                                    [0.0, 0.0, 0.0, 1.0])
+        self.pb.performCollisionDetection()
+        for iid, (pos, orn) in states.items():
+            self.set_base_state(iid, pos, orn)
+
     def velocity(self, iid: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """(linear, angular) velocity of parcel ``iid``."""
         return self.pb.getBaseVelocity(self._body_of[iid])
