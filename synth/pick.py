@@ -407,7 +407,9 @@ def execute_pick(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, po
 def _restore(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, state: dict[int, PQ], last: int) -> None:
     """Put the world back to ``state``: every parcel of it present (``last`` re-added at the end of the
     world's body list, any other one missing re-added before it), at its recorded pose with zero
-    velocity, and no cached contact (:meth:`Simulator.forget_contacts`)."""
+    velocity. The other parcels' cached contacts stay (warm starting): dropping them all lets a
+    parcel that rests on friction alone slide by centimetres in the first steps, a motion no pick
+    causes."""
     sim = grip.sim
     specs = {q.instance_id: q for q in spec.parcels}
     present = set(sim.parcel_ids())
@@ -418,7 +420,6 @@ def _restore(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, state:
         sim.add_parcel(specs[iid], texture_px=cfg.parcels.texture_px, pose=pq_to_pose(*state[iid]))
     for iid, (pos, orn) in sorted(state.items()):
         sim.set_base_state(iid, pos, orn)
-    sim.forget_contacts()
 
 
 def next_pick(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, grasps: Grasps,
@@ -429,8 +430,9 @@ def next_pick(grip: SuctionGripper, spec: SceneSpec, cfg: GeneratorConfig, grasp
     test judges it: :func:`execute_pick`).
 
     The trial is the real pick in the same world: the world's parcels are recorded
-    (``base_states``), each trial starts from them (the trial's parcel moved to the end of the body
-    list, every parcel back at its recorded pose with zero velocity, no cached contact) and runs the
+    (``base_states``), each trial starts from them (the trial's parcel re-added at the end of the
+    body list, so that its contacts start afresh as after its trial, every parcel back at its
+    recorded pose with zero velocity) and runs the
     gripper's approach, seal, measured-load lift, hold and place and the settle, and the world is put
     back the same way after it. This is no ``restoreState`` (bullet3 #3993, #4387): the same calls
     happen in the same order in any process. On return the world is in the state the chosen parcel's
