@@ -8,7 +8,8 @@ then repeats one step:
 2. **perceive** with the policy:
    - ``oracle``: the ground-truth labels of the scene as it is now (``synth.labelling`` on the new
      render) and the ground-truth pick rule (``synth.pick.next_pick``: nothing rests on the parcel,
-     its face is exposed from above, the gripper seals and holds, the lift is safe);
+     its face is exposed from above, the gripper seals and holds, and a trial of the pick in this
+     world, from the recorded poses, succeeds; the world is put back before the real pick);
    - ``heuristic``: the face centre of the highest visible parcel: the RANSAC sorting plane of each
      visible parcel's pixels in the noisy depth (``eval.grasp``), its inliers' centre and normal.
      No learning; the instance masks come from the renderer (perfect segmentation), so the baseline
