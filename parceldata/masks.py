@@ -12,7 +12,16 @@ def encode(mask: np.ndarray) -> Rle:
     """Encode an (H, W) boolean mask as COCO RLE."""
     if mask.ndim != 2:
         raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
-    rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
+    m = np.asarray(mask)
+    rows = np.flatnonzero(m.any(axis=1))
+    # pycocotools reads a column-major uint8 array; only the mask's bounding rows and columns are
+    # copied into a zeroed one (the same RLE as converting the whole mask, for a fraction of the copy).
+    fortran = np.zeros(m.shape, np.uint8, order="F")
+    if rows.size:
+        cols = np.flatnonzero(m.any(axis=0))
+        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        fortran[r0:r1, c0:c1] = m[r0:r1, c0:c1]  # cast as astype(np.uint8) would
+    rle = mask_utils.encode(fortran)
     return Rle(size=(int(rle["size"][0]), int(rle["size"][1])), counts=rle["counts"].decode("ascii"))
 
 
@@ -136,7 +145,14 @@ def rasterize_triangles(uv: np.ndarray, height: int, width: int) -> np.ndarray:
     c0 = np.clip(np.ceil(lo - 1e-9), 0, width).astype(np.int64)
     c1 = np.clip(np.floor(hi + 1e-9), -1, width - 1).astype(np.int64)
     keep = np.isfinite(lo) & (c1 >= c0)
-    diff = np.zeros((height, width + 1), np.int32)
-    np.add.at(diff, (rows[keep], c0[keep]), 1)
-    np.add.at(diff, (rows[keep], c1[keep] + 1), -1)
-    return np.cumsum(diff[:, :width], axis=1) > 0
+    if not keep.any():
+        return mask
+    rows, c0, c1 = rows[keep], c0[keep], c1[keep]
+    # The difference array spans only the spans' bounding window (a parcel covers a small part of
+    # the image, and the canvas of labels.projected_area_px can be far larger than the image).
+    ra, rb, ca, cb = int(rows.min()), int(rows.max()) + 1, int(c0.min()), int(c1.max()) + 1
+    diff = np.zeros((rb - ra, cb - ca + 1), np.int32)
+    np.add.at(diff, (rows - ra, c0 - ca), 1)
+    np.add.at(diff, (rows - ra, c1 + 1 - ca), -1)
+    mask[ra:rb, ca:cb] = np.cumsum(diff[:, :cb - ca], axis=1) > 0
+    return mask
