@@ -51,13 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _time_full(cfg, seeds: list[int], out: Path) -> list[float]:
+def _time_full(cfg, seeds: list[int], out: Path, first: int = 0) -> list[float]:
     from parceldata.synth.scene import generate_scene
 
     from parceldata import io
 
     times = []
-    for i, seed in enumerate(seeds):
+    for i, seed in enumerate(seeds, start=first):
         t0 = time.perf_counter()
         g = generate_scene(cfg, scene_id=f"{i:06d}", split="train", seed=seed)
         io.write_scene(out, g.scene, g.arrays)
@@ -95,9 +95,13 @@ def main(args: argparse.Namespace) -> dict:
         warm = [scene_seed(args.seed, "test", 0)]
         _time_ceiling(cfg_off, warm)
         _time_full(cfg_on, warm, tmp / "warm-up-full")
-        ceiling = _time_ceiling(cfg_off, seeds)
-        off = _time_full(cfg_off, seeds, tmp / "off")
-        on = _time_full(cfg_on, seeds, tmp / "on")
+        # Interleaved scene by scene (ceiling, off, on), so that load from other processes on a shared
+        # machine, which drifts over seconds, weighs on all three alike.
+        ceiling, off, on = [], [], []
+        for i, seed in enumerate(seeds):
+            ceiling += _time_ceiling(cfg_off, [seed])
+            off += _time_full(cfg_off, [seed], tmp / "off", first=i)
+            on += _time_full(cfg_on, [seed], tmp / "on", first=i)
         rows = [("ceiling: build + render once", ceiling), ("full generation, pick labels off", off),
                 ("full generation, pick labels on", on)]
         c_rate = len(ceiling) / sum(ceiling)
