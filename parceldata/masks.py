@@ -151,8 +151,10 @@ def rasterize_triangles(uv: np.ndarray, height: int, width: int) -> np.ndarray:
     # The difference array spans only the spans' bounding window (a parcel covers a small part of
     # the image, and the canvas of labels.projected_area_px can be far larger than the image).
     ra, rb, ca, cb = int(rows.min()), int(rows.max()) + 1, int(c0.min()), int(c1.max()) + 1
-    diff = np.zeros((rb - ra, cb - ca + 1), np.int32)
-    np.add.at(diff, (rows - ra, c0 - ca), 1)
-    np.add.at(diff, (rows - ra, c1 + 1 - ca), -1)
+    shape = (rb - ra, cb - ca + 1)
+    n = shape[0] * shape[1]
+    starts = np.bincount((rows - ra) * shape[1] + (c0 - ca), minlength=n)
+    ends = np.bincount((rows - ra) * shape[1] + (c1 + 1 - ca), minlength=n)
+    diff = (starts - ends).reshape(shape)
     mask[ra:rb, ca:cb] = np.cumsum(diff[:, :cb - ca], axis=1) > 0
     return mask
