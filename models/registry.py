@@ -26,7 +26,10 @@ PROFILES: tuple[str, ...] = ("smoke", "quick", "paper")
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The schedule of one profile. ``milestones`` are fractions of the total iterations."""
+    """The schedule of one profile. ``milestones`` are fractions of the total iterations.
+
+    ``batch_size`` is the global batch: under ``torchrun`` each of the N ranks takes ``batch_size / N``.
+    """
 
     epochs: int = 10
     batch_size: int = 4
@@ -42,6 +45,7 @@ class TrainConfig:
     brightness_contrast: float = 0.0
     patience: int | None = None  # early stopping: epochs without a better val metric, None = off
     metric: str = "AP50"  # the validation metric that picks the best checkpoint
+    freeze_bn: bool = False  # BatchNorm layers use their running statistics (eval mode) while training
 
 
 @dataclass(frozen=True)

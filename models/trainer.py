@@ -14,6 +14,16 @@ Every ``.pt`` file is a plain dict of tensors and numbers, loaded with ``torch.l
 Randomness: the model is initialised from ``torch.manual_seed(seed)``; the shuffling of epoch e is
 seeded with (seed, e) and the augmentation of sample i with (seed, e, i), so an interrupted run that
 is resumed with ``resume=True`` ends with the same weights as an uninterrupted one (CPU).
+Multi-GPU (or multi-process CPU): run under ``torchrun --nproc_per_node N`` (DistributedDataParallel).
+The trainer reads torchrun's ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK``, joins the process group (NCCL
+on ``cuda``, gloo on ``cpu``) and shards every epoch with a ``DistributedSampler`` seeded from (seed, e)
+-- the one-process run uses the same sampler with one replica, so its global batches are the union of
+the ranks' local batches. ``TrainConfig.batch_size`` is the global batch (each rank takes
+``batch_size / N``). DDP averages the gradients; the losses in metrics.csv are summed over the ranks.
+Rank 0 alone validates, writes the checkpoints, run.yaml, metrics.csv and the plot, and prints; the
+early-stopping decision is broadcast. On ``cuda`` the BatchNorm layers become ``SyncBatchNorm``
+(statistics over the global batch, as one process would compute them); gloo has no SyncBatchNorm,
+so on CPU each rank normalises with its local batch unless ``freeze_bn`` keeps BN in eval mode.
 Validation uses an injected ``evaluate(gt_coco_dict, results) -> {metric: value}``: the CLI passes
 ``parceldata.eval``'s COCO metrics, so training and ``parceldata evaluate`` score alike.
 """
@@ -23,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import io as _io
 import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -52,6 +63,21 @@ class RunSpec:
     train: TrainConfig
     seed: int
     device: str
+
+
+def dist_env() -> tuple[int, int, int]:
+    """(rank, world size, local rank) from torchrun's environment; (0, 1, 0) in a plain process."""
+    try:
+        return (int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1")),
+                int(os.environ.get("LOCAL_RANK", "0")))
+    except ValueError as e:
+        raise ParcelDataError(f"bad torchrun environment ({e})", field="RANK/WORLD_SIZE/LOCAL_RANK") from e
+
+
+def _freeze_bn(model: torch.nn.Module) -> None:
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.eval()
 
 
 def save_state(path: Path, state: dict) -> None:
@@ -113,10 +139,17 @@ def _loader_seed(seed: int, epoch: int) -> int:
 
 
 def resolve(model: str, profile: str, *, epochs: int | None = None, patience: int | None = None,
-            model_config: Any = None) -> tuple[ModelEntry, Any, TrainConfig]:
+            model_config: Any = None, batch_size: int | None = None, freeze_bn: bool | None = None
+            ) -> tuple[ModelEntry, Any, TrainConfig]:
     entry = get_model(model)
     prof = entry.profile(profile)
     tc = prof.train
+    if batch_size is not None:
+        if batch_size < 1:
+            raise ParcelDataError("--batch-size must be >= 1", field="batch_size")
+        tc = dataclasses.replace(tc, batch_size=batch_size)
+    if freeze_bn is not None:
+        tc = dataclasses.replace(tc, freeze_bn=freeze_bn)
     if epochs is not None:
         if epochs < 1:
             raise ParcelDataError("--epochs must be >= 1", field="epochs")
@@ -213,15 +246,35 @@ def validate(model: torch.nn.Module, ds: DetectionDataset, gt: dict, evaluate: E
     return evaluate(gt, results)
 
 
-def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = False,
-          init_weights: str | Path | None = None, init_state: dict | None = None,
-          evaluate: Evaluate | None = None, record: Callable[[dict], None] | None = None,
-          on_epoch_end: Callable[[int, dict], None] | None = None, show_progress: bool | None = None
-          ) -> dict[str, Any]:
+def train(spec: RunSpec, data: str | Path, out: str | Path, **kw: Any) -> dict[str, Any]:
     """Train ``spec`` on ``data`` (its ``train`` split; ``val`` for validation) into ``out``.
 
-    ``init_state`` is a model state dict to start from (fine-tuning a pruned run). Returns a summary.
+    Keywords: ``resume``, ``init_weights`` (a local state dict file), ``init_state`` (a model state
+    dict to start from: fine-tuning a pruned run), ``evaluate``, ``record`` (writes run.yaml),
+    ``on_epoch_end(epoch, row)``, ``show_progress``. Under torchrun (``WORLD_SIZE`` > 1) it joins the
+    process group (and leaves it at the end if it opened it). Returns a summary.
     """
+    rank, world, _ = dist_env()
+    if world <= 1:
+        return _train(spec, data, out, rank=0, world=1, **kw)
+    import torch.distributed as dist
+
+    opened = not dist.is_initialized()
+    if opened:
+        dist.init_process_group("nccl" if spec.device == "cuda" else "gloo")
+    try:
+        return _train(spec, data, out, rank=rank, world=world, **kw)
+    finally:
+        if opened:
+            dist.destroy_process_group()
+
+
+def _train(spec: RunSpec, data: str | Path, out: str | Path, *, rank: int, world: int, resume: bool = False,
+           init_weights: str | Path | None = None, init_state: dict | None = None,
+           evaluate: Evaluate | None = None, record: Callable[[dict], None] | None = None,
+           on_epoch_end: Callable[[int, dict], None] | None = None, show_progress: bool | None = None
+           ) -> dict[str, Any]:
+    from torch.utils.data import DistributedSampler
     from tqdm import tqdm
 
     from parceldata.exporters.coco import build_coco
@@ -230,8 +283,17 @@ def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = Fa
     entry = get_model(spec.model)
     tc = spec.train
     device = spec.device
+    main_rank = rank == 0
     if device == "cuda" and not torch.cuda.is_available():
         raise ParcelDataError("--device cuda but no CUDA device is available", field="device")
+    if tc.batch_size % world:
+        raise ParcelDataError(f"the global batch {tc.batch_size} does not split over {world} ranks",
+                              field="batch_size", hint="choose a --batch-size divisible by --nproc_per_node")
+    local_bs = tc.batch_size // world
+    if device == "cuda" and world > 1:
+        local = dist_env()[2]
+        torch.cuda.set_device(local)
+        device = f"cuda:{local}"
     ds_root = Path(data)
     dsi = io.Dataset(ds_root)
     if "train" not in dsi.manifest.splits:
@@ -257,14 +319,31 @@ def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = Fa
     spec = dataclasses.replace(spec, model_config=model_cfg)
 
     torch.manual_seed(spec.seed)
-    model = entry.build(model_cfg).to(device)
+    model = entry.build(model_cfg)
     if init_state is not None:
         model.load_state_dict(init_state)
     if init_weights is not None:
         n, _ = load_init_weights(model, init_weights)
-        print(f"init weights: {n} tensors from {init_weights}", file=sys.stderr)
+        if main_rank:
+            print(f"init weights: {n} tensors from {init_weights}", file=sys.stderr)
+    if world > 1 and device.startswith("cuda"):
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    model = model.to(device)
+    net: torch.nn.Module = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[torch.cuda.current_device()] if device.startswith("cuda")
+                                      else None)
     opt = make_optimizer(model, tc)
-    loader_len = math.ceil(len(train_ds) / tc.batch_size)
+
+    def sampler_for(epoch: int) -> DistributedSampler:
+        # One replica in a plain process: the same permutation, so N ranks' local batches together
+        # are the one-process run's global batch (when the split size divides by N).
+        return DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
+                                  seed=_loader_seed(spec.seed, epoch), drop_last=False)
+
+    loader_len = math.ceil(len(sampler_for(0)) / local_bs)
     total_iters = tc.epochs * loader_len
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: lr_factor(it, total_iters, tc))
     history: list[dict] = []
@@ -284,22 +363,26 @@ def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = Fa
                               hint="pass --resume to continue it, or choose another --out")
     if record is None:
         record = _plain_record(out)
-    record({"model": {"name": spec.model, "profile": spec.profile, "modality": modality,
+    if main_rank:
+        record({"model": {"name": spec.model, "profile": spec.profile, "modality": modality,
                       "config": config_to_dict(model_cfg)},
-            "train": config_to_dict(tc), "seed": spec.seed, "device": device,
+            "train": config_to_dict(tc), "seed": spec.seed, "device": spec.device, "world_size": world,
             "dataset": {"path": str(ds_root), "config_hash": dsi.manifest.source.config_hash,
                         "train_scenes": len(train_ds), "val_scenes": len(val_ds) if val_ds else 0}})
     if show_progress is None:
         show_progress = sys.stderr.isatty()
+    show_progress = show_progress and main_rank
     stopped_early = False
     for epoch in range(start_epoch, tc.epochs):
         if bad_epochs and tc.patience is not None and bad_epochs >= tc.patience:
             stopped_early = True
             break
         model.train()
+        if tc.freeze_bn:
+            _freeze_bn(model)
         train_ds.set_epoch(epoch)
-        loader = make_loader(train_ds, batch_size=tc.batch_size, seed=_loader_seed(spec.seed, epoch),
-                             collate_fn=detection_collate)
+        loader = make_loader(train_ds, batch_size=local_bs, seed=_loader_seed(spec.seed, epoch),
+                             collate_fn=detection_collate, sampler=sampler_for(epoch))
         sums: dict[str, float] = {}
         n_img, t0 = 0, time.perf_counter()
         bar = tqdm(total=len(train_ds), desc=f"epoch {epoch + 1}/{tc.epochs}", unit="img", disable=not show_progress,
@@ -310,7 +393,7 @@ def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = Fa
                 model.set_progress(it, total_iters)
             images = [im.to(device) for im in images]
             targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
-            losses = model(images, targets)
+            losses = net(images, targets)
             loss = sum(losses.values())
             if not torch.isfinite(loss):
                 raise ParcelDataError(f"the loss became {float(loss)} at epoch {epoch + 1}, step {step + 1}",
@@ -325,36 +408,63 @@ def train(spec: RunSpec, data: str | Path, out: str | Path, *, resume: bool = Fa
                 sums[f"loss_{k}"] = sums.get(f"loss_{k}", 0.0) + float(v.detach()) * len(images)
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach()) * len(images)
             n_img += len(images)
-            bar.update(len(images))
+            bar.update(len(images) * world)
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
         bar.close()
+        if world > 1:  # the epoch's losses and image count over all ranks
+            import torch.distributed as dist
+
+            keys = sorted(sums)
+            tot = torch.tensor([float(n_img)] + [sums[k] for k in keys], dtype=torch.float64,
+                               device=device if device.startswith("cuda") else "cpu")
+            dist.all_reduce(tot)
+            n_img, sums = int(round(float(tot[0]))), {k: float(v) for k, v in zip(keys, tot[1:].tolist())}
         dt = time.perf_counter() - t0
         row: dict[str, Any] = {"epoch": epoch + 1, **{k: v / n_img for k, v in sorted(sums.items())},
                                "lr": opt.param_groups[0]["lr"], "images_per_s": n_img / dt if dt > 0 else None}
         if val_ds is not None and evaluate is not None:
-            metrics = validate(model, val_ds, gt, evaluate, device, tc.batch_size)
-            row.update({f"val_{k}": v for k, v in metrics.items()})
-            score = metrics.get(tc.metric)
-            score = -1.0 if score is None else float(score)
+            if main_rank:
+                metrics = validate(model, val_ds, gt, evaluate, device, tc.batch_size)
+                if tc.freeze_bn:
+                    _freeze_bn(model)
+                row.update({f"val_{k}": v for k, v in metrics.items()})
+                score = metrics.get(tc.metric)
+                score = -1.0 if score is None else float(score)
+            if world > 1:  # every rank takes rank 0's verdict (best checkpoint, early stopping)
+                import torch.distributed as dist
+
+                box = [row if main_rank else None]
+                dist.broadcast_object_list(box, src=0)
+                row = box[0]
+                score = row.get(f"val_{tc.metric}")
+                score = -1.0 if score is None else float(score)
         else:
             score = -row["loss"]
+        history.append(row)
         if score > best:
             best, bad_epochs = score, 0
-            save_state(out / "best.pt", {"model": model.state_dict(), "epoch": epoch + 1, "score": score})
+            if main_rank:
+                save_state(out / "best.pt", {"model": model.state_dict(), "epoch": epoch + 1, "score": score})
         else:
             bad_epochs += 1
-        history.append(row)
-        save_state(last_path, {"model": model.state_dict(), "optimizer": opt.state_dict(),
-                               "scheduler": sched.state_dict(), "rng_torch": torch.get_rng_state(),
-                               "epoch": epoch, "best": best, "bad_epochs": bad_epochs, "history": history})
-        _write_csv(history, out / "metrics.csv")
-        _plot(history, out / "loss.png", tc.metric)
-        msg = f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f}, {row['images_per_s']:.1f} img/s"
-        if f"val_{tc.metric}" in row:
-            v = row[f"val_{tc.metric}"]
-            msg += f", val {tc.metric} " + ("n/a" if v is None else f"{v:.3f}")
-        print(msg, file=sys.stderr)
+        if main_rank:
+            save_state(last_path, {"model": model.state_dict(), "optimizer": opt.state_dict(),
+                                   "scheduler": sched.state_dict(), "rng_torch": torch.get_rng_state(),
+                                   "epoch": epoch, "best": best, "bad_epochs": bad_epochs, "history": history})
+            _write_csv(history, out / "metrics.csv")
+            _plot(history, out / "loss.png", tc.metric)
+            msg = f"epoch {epoch + 1}/{tc.epochs}: loss {row['loss']:.4f}, {row['images_per_s']:.1f} img/s"
+            if world > 1:
+                msg += f" ({world} ranks)"
+            if f"val_{tc.metric}" in row:
+                v = row[f"val_{tc.metric}"]
+                msg += f", val {tc.metric} " + ("n/a" if v is None else f"{v:.3f}")
+            print(msg, file=sys.stderr)
         if on_epoch_end is not None:
             on_epoch_end(epoch, row)
-    return {"run": str(out), "epochs_done": len(history), "best": best, "stopped_early": stopped_early,
-            "history": history}
+    if world > 1:  # the checkpoints are written when any rank returns
+        import torch.distributed as dist
+
+        dist.barrier()
+    return {"rank": rank, "world_size": world, "run": str(out), "epochs_done": len(history), "best": best,
+            "stopped_early": stopped_early, "history": history}

@@ -241,10 +241,13 @@ def seed_worker(worker_id: int) -> None:
 
 
 def make_loader(dataset: Dataset, *, batch_size: int, seed: int, shuffle: bool = True, workers: int = 0,
-                collate_fn=None) -> DataLoader:
-    """A DataLoader whose shuffling and worker seeds derive from ``seed``."""
+                collate_fn=None, sampler=None) -> DataLoader:
+    """A DataLoader whose shuffling and worker seeds derive from ``seed``.
+
+    ``sampler`` (e.g. a ``DistributedSampler``) replaces the loader's own shuffling.
+    """
     g = torch.Generator()
     g.manual_seed(seed)
-    return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle, num_workers=workers,
-                      worker_init_fn=seed_worker, generator=g, collate_fn=collate_fn,
-                      persistent_workers=False)
+    return DataLoader(dataset, batch_size=batch_size, shuffle=shuffle if sampler is None else False,
+                      sampler=sampler, num_workers=workers, worker_init_fn=seed_worker, generator=g,
+                      collate_fn=collate_fn, persistent_workers=False)

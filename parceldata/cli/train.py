@@ -11,7 +11,9 @@ EXAMPLE = """parceldata generate --out data/tiny --scenes 8 --seed 0 --preset ti
 parceldata train yolov3_slim --data data/tiny --out runs/yolo --profile smoke
 parceldata train yolov3_slim --data data/tiny --out runs/yolo --profile smoke --epochs 4 --resume
 parceldata prune runs/yolo --ratio 0.4 --out runs/yolo_p40
-parceldata train yolov3_slim --finetune runs/yolo_p40 --data data/tiny --out runs/yolo_p40_ft --profile smoke"""
+parceldata train yolov3_slim --finetune runs/yolo_p40 --data data/tiny --out runs/yolo_p40_ft --profile smoke
+torchrun --nproc_per_node 2 -m parceldata train yolov3_slim --data data/tiny --out runs/yolo_ddp --profile smoke \
+    --device cpu --batch-size 4   # DistributedDataParallel: 2 ranks (gloo on cpu, NCCL on cuda)"""
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -34,6 +36,11 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                                                      "matched by name and shape")
     p.add_argument("--finetune", type=Path, metavar="RUN",
                    help="fine-tune the (pruned) network of RUN: its architecture and weights, no sparsity penalty")
+    p.add_argument("--batch-size", type=int, help="override the profile's (global) batch; under torchrun each "
+                                                   "rank takes batch-size / nproc_per_node")
+    p.add_argument("--freeze-bn", action="store_true", default=None,
+                   help="BatchNorm layers use their running statistics while training (eval mode); with it "
+                        "N gloo ranks train exactly like one process")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     return p
 
@@ -66,13 +73,16 @@ def run(args: argparse.Namespace) -> int:
         init_state = trainer.load_state(args.finetune / "best.pt")["model"]
     try:
         entry, cfg, tc = trainer.resolve(args.model, args.profile, epochs=args.epochs, patience=args.patience,
-                                         model_config=model_cfg)
+                                         model_config=model_cfg, batch_size=args.batch_size,
+                                         freeze_bn=args.freeze_bn)
     except KeyError as e:
         raise ParcelDataError(str(e.args[0]), field="model") from e
     spec = trainer.RunSpec(args.model, args.profile, cfg, tc, args.seed, args.device)
     summary = trainer.train(spec, args.data, args.out, resume=args.resume, init_weights=args.init_weights,
                             init_state=init_state, evaluate=_coco_bbox,
                             record=lambda extra: write_run_record(args.out, args, extra))
+    if summary["rank"] != 0:  # torchrun: rank 0 reports
+        return 0
     best = summary["best"]
     print(f"trained {args.model} ({args.profile}) for {summary['epochs_done']} epochs"
           + (" (stopped early)" if summary["stopped_early"] else "")
