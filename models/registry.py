@@ -39,6 +39,7 @@ class TrainConfig:
     weight_decay: float = 5e-4
     milestones: tuple[float, ...] = ()
     gamma: float = 0.1
+    schedule: str = "step"  # step: gamma at each milestone | cosine: half a cosine to 0 over the run
     warmup_iters: int = 0
     grad_clip: float | None = 10.0
     hflip: float = 0.5

@@ -113,8 +113,14 @@ def load_init_weights(model: torch.nn.Module, path: str | Path) -> tuple[int, in
 
 
 def lr_factor(it: int, total: int, cfg: TrainConfig) -> float:
-    """Linear warm-up then step decay at ``milestones`` (fractions of ``total`` iterations)."""
-    f = cfg.gamma ** sum(it >= int(m * total) for m in cfg.milestones)
+    """Linear warm-up, then step decay at ``milestones`` (fractions of ``total`` iterations) or, with
+    ``schedule = "cosine"``, ``(1 + cos(pi * it / total)) / 2``."""
+    if cfg.schedule == "cosine":
+        f = 0.5 * (1.0 + math.cos(math.pi * min(it, total) / max(total, 1)))
+    elif cfg.schedule == "step":
+        f = cfg.gamma ** sum(it >= int(m * total) for m in cfg.milestones)
+    else:
+        raise ValueError(f"unknown schedule {cfg.schedule!r} (step | cosine)")
     if cfg.warmup_iters and it < cfg.warmup_iters:
         f *= (it + 1) / cfg.warmup_iters
     return f

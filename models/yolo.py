@@ -458,10 +458,17 @@ _QUICK_TRAIN = TrainConfig(epochs=40, batch_size=8, optimizer="adamw", lr=2e-3, 
                            milestones=(0.7, 0.9), warmup_iters=50, brightness_contrast=0.3, patience=10)
 
 
+# yolov3_slim's quick profile: a 160 px input (the tiny preset's parcels span ~10-40 px at 160x120),
+# warm-up then a cosine schedule.
+_QUICK_SLIM = dict(_QUICK, input_size=160)
+_QUICK_SLIM_TRAIN = TrainConfig(epochs=30, batch_size=8, optimizer="adamw", lr=2e-3, weight_decay=5e-4,
+                                schedule="cosine", warmup_iters=100, brightness_contrast=0.3, patience=10)
+
+
 @register_model("yolov3_slim", config=YoloConfig, modality="rgb",
                 description="YOLOv3 (Darknet-53, width multiplier) + BN-ReLU-Conv fusion, network slimming (seed 000)",
                 profiles={"smoke": Profile(YoloConfig(**_SMOKE), _SMOKE_TRAIN),
-                          "quick": Profile(YoloConfig(**_QUICK), _QUICK_TRAIN),
+                          "quick": Profile(YoloConfig(**_QUICK_SLIM), _QUICK_SLIM_TRAIN),
                           "paper": Profile(YoloConfig(), _YOLO_TRAIN_PAPER)})
 def yolov3_slim(cfg: YoloConfig) -> YOLOv3:
     return YOLOv3(cfg)

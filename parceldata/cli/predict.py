@@ -16,6 +16,11 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="dataset folder")
     p.add_argument("--split", help="one split (default: every scene)")
     p.add_argument("--out", type=Path, required=True, help="results JSON to write")
+    p.add_argument("--regions", type=Path, metavar="DIR",
+                   help="also write the regions maps (<image_id>.png: 0 background, 1 pickable, 2 unpickable) "
+                        "that `evaluate --regions` reads; only for models that predict a regions map. The "
+                        "detection models here do not (Mask R-CNN's masks cover whole parcels, not their "
+                        "sorting faces), so they refuse it")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--score-threshold", type=float, help="drop detections below this score (default: keep all "
@@ -31,6 +36,12 @@ def run(args: argparse.Namespace) -> int:
     from parceldata.models import trainer
 
     entry, _cfg, model = trainer.load_run_model(args.run, args.device)
+    if args.regions is not None and not getattr(model, "predicts_regions", False):
+        what = "boxes and whole-parcel instance masks" if entry.name == "maskrcnn_rgbd" else "boxes"
+        raise ParcelDataError(f"--regions needs a model that predicts the regions map (pickable sorting faces vs "
+                              f"the rest of each parcel); {entry.name!r} predicts {what} only",
+                              file=str(args.run / "run.yaml"), field="model.name",
+                              hint="drop --regions; score the boxes (and masks) with `parceldata evaluate --pred`")
     ds = DetectionDataset(args.data, args.split, modality="rgb")
     no_depth = [sid for sid in ds.ids if ds.data.scene(sid).files.depth is None]
     if entry.needs_depth and no_depth:

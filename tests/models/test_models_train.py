@@ -166,6 +166,13 @@ def test_every_model_trains_and_predicts_through_the_cli(name, toy_dataset, tmp_
     capsys.readouterr()
     assert main(["evaluate", "--data", str(toy_dataset), "--pred", str(pred)]) == 0
     assert "AP50" in capsys.readouterr().out
+    # None of the detection models predicts a regions map: --regions is refused, naming the model.
+    regions = tmp_path / "regions"
+    assert main(["predict", str(run), "--data", str(toy_dataset), "--out", str(tmp_path / "p2.json"),
+                 "--regions", str(regions)]) == 1
+    err = capsys.readouterr().err
+    assert "--regions needs a model that predicts the regions map" in err and repr(name) in err
+    assert not regions.exists() and not (tmp_path / "p2.json").exists()
 
 
 def _drop_depth(root):
