@@ -34,6 +34,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/generate.py
 	$(BIN)/python benchmarks/evaluate.py
+	$(BIN)/python benchmarks/models.py
 
 clean:
 	rm -rf $(DEMO_OUT) build *.egg-info

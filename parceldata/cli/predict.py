@@ -11,7 +11,7 @@ from parceldata.cli._common import add_command, progress, write_run_record
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = add_command(sub, "predict", "detections of a trained run, in the results format `evaluate` reads",
                     "parceldata predict runs/yolo --data data/tiny --split val --out pred.json\n"
-                    "parceldata evaluate --data data/tiny --pred pred.json")
+                    "parceldata evaluate --data data/tiny --pred pred.json --split val")
     p.add_argument("run", type=Path, help="run folder of `parceldata train` or `parceldata prune`")
     p.add_argument("--data", type=Path, required=True, help="dataset folder")
     p.add_argument("--split", help="one split (default: every scene)")

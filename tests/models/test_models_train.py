@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
+import math
 
 import pytest
 import torch
@@ -31,6 +32,16 @@ def test_lr_schedule_warmup_and_steps():
     assert trainer.lr_factor(24, 100, tc) == pytest.approx(1.0)
     assert trainer.lr_factor(25, 100, tc) == pytest.approx(0.1)
     assert trainer.lr_factor(99, 100, tc) == pytest.approx(0.01)
+
+
+def test_cosine_schedule_after_warmup():
+    tc = TrainConfig(schedule="cosine", warmup_iters=10)
+    assert trainer.lr_factor(0, 100, tc) == pytest.approx(0.1 * (1 + math.cos(0)) / 2)
+    assert trainer.lr_factor(50, 100, tc) == pytest.approx(0.5)
+    assert trainer.lr_factor(75, 100, tc) == pytest.approx((1 + math.cos(0.75 * math.pi)) / 2)
+    assert trainer.lr_factor(100, 100, tc) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="unknown schedule"):
+        trainer.lr_factor(0, 10, TrainConfig(schedule="linear"))
 
 
 def test_smoke_train_predict_evaluate_through_the_cli(toy_dataset, tmp_path, capsys):
