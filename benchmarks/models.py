@@ -16,7 +16,8 @@
 
 No absolute time is asserted anywhere; the numbers depend on the machine and its load.
 
-    .venv/bin/python benchmarks/models.py [--data DIR] [--run RUN] [--threads 1] [--steps 3] [--repeats 10]
+    .venv/bin/python benchmarks/models.py [--data DIR] [--run RUN | --prune-profile quick|paper] [--threads 1]
+                                          [--steps 3] [--repeats 10] [--models a,b] [--skip-models]
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def _median_time(fn, repeats: int) -> float:
     return ts[len(ts) // 2]
 
 
-def bench_prune(run: Path | None, ratio: float, repeats: int) -> dict:
+def bench_prune(run: Path | None, ratio: float, repeats: int, profile: str = "quick") -> dict:
     from parceldata.models import prune, trainer
     from parceldata.models.registry import count_parameters, get_model
 
@@ -56,12 +57,12 @@ def bench_prune(run: Path | None, ratio: float, repeats: int) -> dict:
     else:
         entry = get_model("yolov3_slim")
         torch.manual_seed(0)
-        big = entry.build(entry.profile("quick").model).eval()
+        big = entry.build(entry.profile(profile).model).eval()
         g = torch.Generator().manual_seed(0)
         with torch.no_grad():
             for m in big.prunable():
                 m.bn.weight.copy_(torch.rand(m.bn.weight.shape, generator=g))
-        source = "quick yolov3_slim, BN gammas uniform in [0, 1) (seed 0)"
+        source = f"{profile} yolov3_slim, BN gammas uniform in [0, 1) (seed 0)"
     small, spec = prune.prune(big, ratio)
     small.eval()
     size = big.cfg.input_size
@@ -121,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
                                               "8 analytic RGB-D scenes of 160x120)")
     ap.add_argument("--run", type=Path, help="a trained yolov3_slim run to prune (default: spread gammas)")
     ap.add_argument("--ratio", type=float, default=0.4)
+    ap.add_argument("--prune-profile", choices=("quick", "paper"), default="quick",
+                    help="widths and input of the network to prune without --run (default quick)")
+    ap.add_argument("--skip-models", action="store_true", help="only part (a)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=3, help="timed training steps per model")
     ap.add_argument("--repeats", type=int, default=10, help="timed predict calls")
@@ -130,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     from parceldata.models.registry import list_models
 
     print(f"torch {torch.__version__}, {args.threads} thread(s), CPU")
-    pr = bench_prune(args.run, args.ratio, args.repeats)
+    pr = bench_prune(args.run, args.ratio, args.repeats, args.prune_profile)
     p0, p1 = pr["params"]
     print(f"\n(a) pruning {100 * pr['ratio']:.0f} % of BN channels ({pr['source']}; input {pr['input']} px; "
           f"{100 * pr['channels_removed']:.1f} % of channels removed)")
@@ -143,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         tgt = f"<= {100 * target:.1f}%"
         print(f"{label:22s}{fmt.format(a):>12s}{fmt.format(b):>12s}{100 * r:8.1f}%{tgt:>9s}  "
               f"{'met' if r <= target else 'NOT met'}")
+    if args.skip_models:
+        return 0
     data = args.data
     tmp = None
     if data is None:
