@@ -461,7 +461,7 @@ _QUICK_TRAIN = TrainConfig(epochs=40, batch_size=8, optimizer="adamw", lr=2e-3, 
 # yolov3_slim's quick profile: a 160 px input (the tiny preset's parcels span ~10-40 px at 160x120),
 # warm-up then a cosine schedule.
 _QUICK_SLIM = dict(_QUICK, input_size=160)
-_QUICK_SLIM_TRAIN = TrainConfig(epochs=30, batch_size=8, optimizer="adamw", lr=2e-3, weight_decay=5e-4,
+_QUICK_SLIM_TRAIN = TrainConfig(epochs=12, batch_size=8, optimizer="adamw", lr=2e-3, weight_decay=5e-4,
                                 schedule="cosine", warmup_iters=100, brightness_contrast=0.3, patience=10)
 
 
