@@ -260,11 +260,13 @@ def train(spec: RunSpec, data: str | Path, out: str | Path, **kw: Any) -> dict[s
     ``on_epoch_end(epoch, row)``, ``show_progress``. Under torchrun (``WORLD_SIZE`` > 1) it joins the
     process group (and leaves it at the end if it opened it). Returns a summary.
     """
-    rank, world, _ = dist_env()
+    rank, world, local = dist_env()
     if world <= 1:
         return _train(spec, data, out, rank=0, world=1, **kw)
     import torch.distributed as dist
 
+    if spec.device == "cuda" and torch.cuda.is_available():
+        torch.cuda.set_device(local)  # before NCCL starts: one GPU per rank
     opened = not dist.is_initialized()
     if opened:
         dist.init_process_group("nccl" if spec.device == "cuda" else "gloo")
