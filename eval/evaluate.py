@@ -310,35 +310,17 @@ def instance_block(
         res.counts["NME_pairs"] = len(kp_p)
     else:
         res.skipped["NME"] = "no matched prediction with keypoints against ground truth with keypoints"
-    if sp_p:
-        res.metrics["position_mae_px"] = grasp.mae(grasp.position_errors_px(np.array(sp_p), np.array(sp_g)))
-        res.counts["position_pairs"] = len(sp_p)
-    else:
-        res.skipped["position_mae_px"] = (
-            "no matched prediction with a sorting position (sorting_position_px, keypoints or a grasp) "
-            "against ground truth with a sorting_position_px"
-        )
-    if spmm_p:
-        res.metrics["position_mae_mm"] = grasp.mae(grasp.position_errors_mm(np.array(spmm_p), np.array(spmm_g)))
-    else:
-        res.skipped["position_mae_mm"] = (
-            "no pair with a true face plane (grasp point_cam and normal_cam) and camera intrinsics to "
-            "lift the sorting positions onto"
-        )
-    if px_p:
-        res.metrics["grasp_point_mae_px"] = grasp.mae(grasp.position_errors_px(np.array(px_p), np.array(px_g)))
-        res.counts["grasp_pairs"] = len(px_p)
-    else:
-        res.skipped["grasp_point_mae_px"] = (
-            "no matched prediction with a grasp against ground truth with a grasp"
-        )
-    if mm_p:
-        res.metrics["grasp_point_mae_mm"] = grasp.mae(grasp.position_errors_mm(np.array(mm_p), np.array(mm_g)))
-    else:
-        res.skipped["grasp_point_mae_mm"] = (
-            "no 3-D pair: the ground truth has no point_cam, or the prediction "
-            "has no point_cam and there is no depth to lift it"
-        )
+    _mae_or_skip(res, "position_mae_px", sp_p, sp_g, grasp.position_errors_px, "position_pairs",
+                 "no matched prediction with a sorting position (sorting_position_px, keypoints or a grasp) "
+                 "against ground truth with a sorting_position_px")
+    _mae_or_skip(res, "position_mae_mm", spmm_p, spmm_g, grasp.position_errors_mm, None,
+                 "no pair with a true face plane (grasp point_cam and normal_cam) and camera intrinsics to "
+                 "lift the sorting positions onto")
+    _mae_or_skip(res, "grasp_point_mae_px", px_p, px_g, grasp.position_errors_px, "grasp_pairs",
+                 "no matched prediction with a grasp against ground truth with a grasp")
+    _mae_or_skip(res, "grasp_point_mae_mm", mm_p, mm_g, grasp.position_errors_mm, None,
+                 "no 3-D pair: the ground truth has no point_cam, or the prediction "
+                 "has no point_cam and there is no depth to lift it")
     if no_depth:
         res.counts["grasp_without_depth"] = no_depth
     if n_p:
@@ -706,3 +688,14 @@ def combine_runs(results: list[EvalResult]) -> EvalResult:
         else:
             out.metrics[k] = vals[0]
     return out
+
+
+def _mae_or_skip(res: Any, name: str, pred: list, gt: list, errors: Any, count_key: str | None,
+                 reason: str) -> None:
+    """``res.metrics[name]`` = the mean absolute ``errors(pred, gt)``, or the reason it was skipped."""
+    if not pred:
+        res.skipped[name] = reason
+        return
+    res.metrics[name] = grasp.mae(errors(np.array(pred), np.array(gt)))
+    if count_key is not None:
+        res.counts[count_key] = len(pred)

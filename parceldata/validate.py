@@ -160,8 +160,7 @@ def _check_scene(root: Path, scene: Scene, a: io.SceneArrays, report: Report) ->
     sdir = io.scene_dir(root, sid)
     for name in ("depth", "depth_clean"):
         arr = getattr(a, name)
-        if arr is None:
-            pass  # counted by _count_absent
+        if arr is None:  # absent fields are counted by _count_absent
             continue
         try:
             io.check_depth_units(arr, path=sdir / getattr(scene.files, name), field=f"files.{name}")
@@ -226,25 +225,19 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
     if any(abs(x - y) > 1e-6 for x, y in zip(bb, p.bbox)):
         report.add(sid, f"{f}.bbox", f"{list(p.bbox)} is not tight on the visible mask {list(bb)}")
     amodal = None
-    if p.amodal_mask is None:
-        pass  # counted by _count_absent
-    else:
+    if p.amodal_mask is not None:
         amodal = rle("amodal_mask", p.amodal_mask)
         if amodal is not None and (vis & ~amodal).any():
             report.add(sid, f"{f}.amodal_mask", f"{int((vis & ~amodal).sum())} visible pixels lie outside it "
                                                 "(visible must be a subset of amodal)")
     face_vis = None
-    if p.sorting_face is None:
-        pass  # counted by _count_absent
-    else:
+    if p.sorting_face is not None:
         face_vis = rle("sorting_face.visible", p.sorting_face.visible)
         if face_vis is not None and (face_vis & ~vis).any():
             report.add(sid, f"{f}.sorting_face.visible", f"{int((face_vis & ~vis).sum())} pixels lie outside "
                                                          "the parcel's visible mask")
         complete = None
-        if p.sorting_face.complete is None:
-            pass  # counted by _count_absent
-        else:
+        if p.sorting_face.complete is not None:
             complete = rle("sorting_face.complete", p.sorting_face.complete)
             if complete is not None and amodal is not None and (complete & ~amodal).any():
                 report.add(sid, f"{f}.sorting_face.complete", f"{int((complete & ~amodal).sum())} pixels lie "
@@ -262,9 +255,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
                 report.add(sid, f"{f}.sorting_face.complete_area_px",
                            f"is {area} but the complete face ({inside} pixels) does not reach the image border, "
                            "so nothing of it lies outside (a face wholly outside the image has 0 pixels inside)")
-        if p.occlusion_degree is None:
-            pass  # counted by _count_absent
-        elif complete is not None and face_vis is not None:
+        if p.occlusion_degree is not None and complete is not None and face_vis is not None:
             if area is None and labels.touches_border(complete):
                 report.add(sid, f"{f}.occlusion_degree", "is set but the complete face touches the image border "
                                                          "and complete_area_px is null: its extent is unknown")
@@ -273,9 +264,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
                 report.add(sid, f"{f}.occlusion_degree", f"is {p.occlusion_degree:.6f} but visible face pixels / "
                                                          f"complete face pixels (off-image part included) give "
                                                          f"{expect:.6f}")
-    if p.keypoints is None:
-        pass  # counted by _count_absent
-    else:
+    if p.keypoints is not None:
         for k, kp in enumerate(p.keypoints):
             if kp.visibility and not (-0.5 <= kp.u <= w - 0.5 and -0.5 <= kp.v <= h - 0.5):
                 report.add(sid, f"{f}.keypoints[{k}]", f"({kp.u:.1f}, {kp.v:.1f}) lies outside the {w}x{h} image")
@@ -295,9 +284,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
         if quad_area > 1e-6 and order.tolist() != [0, 1, 2, 3]:
             report.add(sid, f"{f}.keypoints", f"are not in the P1..P4 order of datasets/README.md "
                                               f"(\"Keypoint order\"): that order is {order.tolist()}")
-    if p.grasp is None:
-        pass  # counted by _count_absent
-    else:
+    if p.grasp is not None:
         u, v = p.grasp.point_px
         r, c = int(round(v)), int(round(u))
         inside = 0 <= r < h and 0 <= c < w
@@ -306,9 +293,7 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
         elif p.pickable and face_vis is not None and not face_vis[r, c]:
             report.add(sid, f"{f}.grasp.point_px", "the parcel is pickable but its grasp pixel is not on the "
                                                    "visible sorting face")
-        if p.grasp.point_cam is None:
-            pass  # counted by _count_absent
-        elif inside and a.depth_clean is not None:
+        if p.grasp.point_cam is not None and inside and a.depth_clean is not None:
             z = float(a.depth_clean[r, c]) * scene.camera.depth_scale
             if z > 0:
                 K = np.asarray(scene.camera.K)
@@ -317,8 +302,6 @@ def _check_parcel(scene: Scene, a: io.SceneArrays, p: Parcel, f: str, shape: tup
                 if err > POINT_CAM_TOL_M + scene.camera.depth_scale:
                     report.add(sid, f"{f}.grasp.point_cam", f"is {err * 1000:.1f} mm from the clean depth "
                                                             "back-projected at point_px")
-        if p.grasp.normal_cam is None:
-            pass  # counted by _count_absent
     if p.support is not None:
         ids = {q.instance_id for q in scene.parcels} | {0}
         bad = [s for s in p.support if s not in ids or s == p.instance_id]
