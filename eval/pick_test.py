@@ -76,6 +76,7 @@ class PickTestConfig:
     max_failures: int = 2
     rerun: bool = True
     pipeline: Any = None  # policy "model": a parceldata.eval.pipeline.PipelineSpec (its order and k are ours)
+    overrides: dict[str, Any] | None = None  # generator settings over the preset (nested, as load_config takes)
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -101,7 +102,7 @@ def generator_config(ptc: PickTestConfig) -> Any:
     """The generator config of the rounds: the preset, its parcel count raised to at least 6."""
     from parceldata.synth.config import load_config
 
-    cfg = load_config(ptc.preset)
+    cfg = load_config(ptc.preset, overrides=ptc.overrides or None)
     lo, hi = ptc.parcels if ptc.parcels is not None else cfg.parcels.count
     lo, hi = max(lo, MIN_PARCELS), max(hi, MIN_PARCELS)
     return replace(cfg, parcels=replace(cfg.parcels, count=(lo, hi)), pick=replace(cfg.pick, enabled=True))
@@ -447,6 +448,8 @@ def summarize(results: list[RoundResult], ptc: PickTestConfig, *, wall_s: float,
     if ptc.pipeline is not None:
         extra["pipeline"] = {"detector": ptc.pipeline.detector, "grasp": ptc.pipeline.grasp,
                              "score_threshold": ptc.pipeline.config.score_threshold}
+    if ptc.overrides:
+        extra["overrides"] = ptc.overrides
     return {
         "policy": ptc.policy, "order": ptc.order, "k": list(ptc.k), "preset": ptc.preset, "seed": ptc.seed,
         "rounds": len(rounds), "picks": len(picks), "parcels": sum(rd.n_parcels for rd in rounds),

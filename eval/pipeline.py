@@ -21,7 +21,9 @@ intrinsics K (3, 3) and, for the ``rsdnn`` and ``vsmf`` orders, the camera's ext
      keypoint has no depth reading and the model predicts ``normal_cam``, that normal is used at the
      lifted crossing instead;
    - ``suction`` (GQ-CNN, seed 002): the suction pixel on the RANSAC plane of the depth within the cup's
-     radius around it, the plane's outward normal (:func:`grasp_pose_from_suction`).
+     radius around it, the plane's outward normal (:func:`grasp_pose_from_suction`);
+   - ``box_centre`` (no grasp model: ``grasp: box_centre``): seed 003's rule (section 3.3, "the centre of
+     the diagonal of the box"): the detection box's centre pixel, posed like a suction pixel.
    A detection without a pose (too few depth points, no pickable pixel) keeps its entry without
    ``grasp`` and takes no place in the order.
 4. **order** over the image's parcels with a pose (``eval.order``): ``rsdnn`` the nearest to the robot
@@ -58,6 +60,7 @@ from pycocotools import mask as mask_utils
 from parceldata import camera, geometry, io, labels
 from parceldata.datasets import stack_channels
 from parceldata.errors import ConfigError, ParcelDataError
+from parceldata.formats.pipelinefile import BOX_CENTRE  # the grasp "run" of seed 003's rule (stage 3)
 
 STAGES: tuple[str, ...] = ("detection", "grasp_model", "grasp_pose", "order")
 ROUTES: dict[str, str] = {"regions": "ransac", "keypoints": "eq11", "suction": "suction"}  # grasp task -> route
@@ -131,7 +134,7 @@ class PipelineSpec:
     """What a pipeline is made of: two run folders and the settings (plain data; picklable)."""
 
     detector: str
-    grasp: str
+    grasp: str  # a run folder, or BOX_CENTRE
     config: PipelineConfig = field(default_factory=PipelineConfig)
 
     @classmethod
@@ -373,10 +376,12 @@ class Pipeline:
     """Detector + grasp model + grasp pose + order (module docstring). Build it from run folders with
     :meth:`from_runs` / :meth:`from_spec`, or from loaded models (``(entry, model)``) directly."""
 
-    def __init__(self, detector: tuple[ModelEntry, torch.nn.Module], grasp: tuple[ModelEntry, torch.nn.Module],
+    def __init__(self, detector: tuple[ModelEntry, torch.nn.Module], grasp: tuple[ModelEntry, torch.nn.Module] | None,
                  config: PipelineConfig | None = None, *, device: str = "cpu",
                  runs: tuple[str | None, str | None] = (None, None)) -> None:
-        (self.det_entry, self.det_model), (self.grasp_entry, self.grasp_model) = detector, grasp
+        """``grasp`` None: no grasp model, the box-centre rule (``BOX_CENTRE``)."""
+        self.det_entry, self.det_model = detector
+        self.grasp_entry, self.grasp_model = grasp if grasp is not None else (None, None)
         self.config = config or PipelineConfig()
         self.device = device
         self.runs = runs
@@ -386,14 +391,22 @@ class Pipeline:
                                   file=where[0], field="model.name",
                                   hint="--detector takes a detection run (yolov3_slim, imp_yolov3, odmf, ssd_r50, "
                                        "maskrcnn_rgbd)")
+        self.det_model.eval()
+        if self.grasp_entry is None:
+            self.route = BOX_CENTRE
+            return
         t = self.grasp_entry.task
         if t.predict_image is None or t.name not in ROUTES:
             raise ParcelDataError(f"the grasp model {self.grasp_entry.name!r} ({t.name} task) has no per-image "
                                   "prediction for the pipeline", file=where[1], field="model.name",
-                                  hint=f"--grasp takes a run of a {', '.join(ROUTES)} model")
+                                  hint=f"--grasp takes a run of a {', '.join(ROUTES)} model, or {BOX_CENTRE}")
         self.route = ROUTES[t.name]
-        self.det_model.eval()
         self.grasp_model.eval()
+
+    @property
+    def grasp_name(self) -> str:
+        """The grasp model's registry name, or ``box_centre``."""
+        return BOX_CENTRE if self.grasp_entry is None else self.grasp_entry.name
 
     @classmethod
     def from_runs(cls, detector_run: str | Path, grasp_run: str | Path, config: PipelineConfig | None = None, *,
@@ -401,6 +414,8 @@ class Pipeline:
         from parceldata.models.trainer import load_run_model
 
         de, _, dm = load_run_model(detector_run, device)
+        if str(grasp_run) == BOX_CENTRE:
+            return cls((de, dm), None, config, device=device, runs=(str(detector_run), None))
         ge, _, gm = load_run_model(grasp_run, device)
         return cls((de, dm), (ge, gm), config, device=device, runs=(str(detector_run), str(grasp_run)))
 
@@ -409,7 +424,7 @@ class Pipeline:
         return cls.from_runs(spec.detector, spec.grasp, spec.config, device=device)
 
     def describe(self) -> dict[str, Any]:
-        return {"detector": self.det_entry.name, "detector_run": self.runs[0], "grasp": self.grasp_entry.name,
+        return {"detector": self.det_entry.name, "detector_run": self.runs[0], "grasp": self.grasp_name,
                 "grasp_run": self.runs[1], "grasp_route": self.route,
                 "config": {k: list(v) if isinstance(v, tuple) else v
                            for k, v in dataclasses.asdict(self.config).items()}}
@@ -473,7 +488,7 @@ class Pipeline:
                                            window=c.keypoint_window)
         except ValueError:
             return None, None, "none"
-        return pose, None, "suction"
+        return pose, None, "suction" if self.route == "suction" else BOX_CENTRE
 
     def rank(self, poses: list[grasp_mod.GraspPose], scores: np.ndarray, occlusion: np.ndarray,
              T_world_cam: np.ndarray | None) -> np.ndarray:
@@ -513,10 +528,14 @@ class Pipeline:
         t1 = time.perf_counter()
         times["detection"] = 1000.0 * (t1 - t0)
         dets = [{"bbox": list(r["bbox"]), "category_id": r["category_id"], "score": r["score"]} for r in entries]
-        with torch.no_grad():
-            raw = self.grasp_entry.task.predict_image(self.grasp_model, rgb, depth_m, K, dets)
-        self._sync()
-        regions, per = check_grasp_output(raw, len(dets), shape, self.grasp_entry.name)
+        if self.grasp_entry is None:  # seed 003: the centre of the box's diagonal
+            regions, per = None, [{"suction_px": np.array([d["bbox"][0] + d["bbox"][2] / 2.0,
+                                                            d["bbox"][1] + d["bbox"][3] / 2.0])} for d in dets]
+        else:
+            with torch.no_grad():
+                raw = self.grasp_entry.task.predict_image(self.grasp_model, rgb, depth_m, K, dets)
+            self._sync()
+            regions, per = check_grasp_output(raw, len(dets), shape, self.grasp_entry.name)
         t2 = time.perf_counter()
         times["grasp_model"] = 1000.0 * (t2 - t1)
         faces: list[np.ndarray | None] = [None] * len(entries)

@@ -180,8 +180,19 @@ class Planner:
         p = self.plan
         key = {"policy": pk.policy, "order": pk.order, "k": list(pk.k), "rounds": p.pick_rounds, "seed": seed,
                "preset": p.pick_preset, "parcels": list(p.pick_parcels)}
-        return self.graph.add(Job("pick", key, label=f"pick-test {pk.policy} order {pk.order or 'default'} "
-                                                     f"k={pk.k} seed {seed}"))
+        deps: dict[str, Job] = {}
+        what = f"pick-test {pk.policy} order {pk.order or 'default'} k={pk.k}"
+        if pk.conditions is not None:
+            preset, over, label = CONDITIONS[pk.conditions]
+            key["overrides"] = _deep_merge(_preset(preset), _nest(over))
+            what += f" ({label})"
+        if pk.pipeline is not None:  # the model policy: the pipeline's runs of this seed
+            det, grasp = pk.pipeline
+            deps["detector"] = self.train(det, seed)
+            if grasp is not None:
+                deps["grasp"] = self.train(grasp, seed)
+            what += f" [{deps['detector'].label} + {deps['grasp'].label if grasp is not None else 'box centre'}]"
+        return self.graph.add(Job("pick", key, deps, label=f"{what} seed {seed}"))
 
     # rows
     def _status(self, row: Row) -> tuple[str, str]:

@@ -38,6 +38,7 @@ CACHE_VERSION = 1  # bump when a job's outputs change meaning: every hash change
 KINDS: tuple[str, ...] = ("dataset", "train", "prune", "eval", "latency", "params", "pick")
 RESUMABLE: frozenset[str] = frozenset({"dataset", "train"})
 EXCLUSIVE: frozenset[str] = frozenset({"latency"})
+POOL_PRIORITY: dict[str, int] = {"dataset": 0, "train": 1, "prune": 2}  # the others after them
 DONE = "done.json"
 
 
@@ -241,7 +242,10 @@ def _run_pool(jobs: list[Job], workers: int, cache: Path, ctx: Context, outcomes
     import multiprocessing as mp
 
     mpctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-    pending = list(jobs)
+    # The long jobs first (datasets, then trainings), so that the short evaluations and pick tests fill
+    # the workers at the end instead of one long training running alone; the order stays a valid one,
+    # since a job starts only when its dependencies are done, and no job's output depends on it.
+    pending = sorted(jobs, key=lambda j: POOL_PRIORITY.get(j.kind, len(POOL_PRIORITY)))
     running: dict[cf.Future, Job] = {}
     ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mpctx)
     try:
@@ -530,10 +534,16 @@ def _params(key: dict, deps: dict, out: Path, ctx: Context) -> dict[str, Any]:
 
 def _pick(key: dict, deps: dict, out: Path, ctx: Context) -> dict[str, Any]:
     from parceldata.eval.pick_test import PickTestConfig, run_pick_test
+    from parceldata.eval.pipeline import BOX_CENTRE, PipelineConfig, PipelineSpec
 
+    k = tuple(float(x) for x in key["k"])
+    spec = None
+    if "detector" in deps:  # the model policy: the pipeline of the trained runs
+        grasp = str(deps["grasp"][0] / "run") if "grasp" in deps else BOX_CENTRE
+        spec = PipelineSpec(str(deps["detector"][0] / "run"), grasp, PipelineConfig(order=key["order"], k=k))
     ptc = PickTestConfig(policy=key["policy"], rounds=int(key["rounds"]), seed=int(key["seed"]), order=key["order"],
-                         k=tuple(float(x) for x in key["k"]), preset=key["preset"],
-                         parcels=tuple(int(x) for x in key["parcels"]), rerun=False)
+                         k=k, preset=key["preset"], parcels=tuple(int(x) for x in key["parcels"]), rerun=False,
+                         pipeline=spec, overrides=key.get("overrides"))
     s = run_pick_test(ptc, out / "pick", workers=1)
     return {k: s[k] for k in ("rounds", "picks", "parcels", "sorted", "sorting_success_pick", "sorting_success_round",
                               "stability_map", "stable_pick_rate", "failure_causes") if k in s}

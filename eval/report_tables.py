@@ -52,9 +52,13 @@ class Train:
 class Pick:
     """A closed-loop pick test (``parceldata pick-test``) on the profile's pick scenes."""
 
-    policy: str  # oracle | heuristic | random
+    policy: str  # oracle | heuristic | random | model
     order: str | None = None  # rsdnn | vsmt | vsmf (None: the policy's default)
     k: tuple[float, float, float] = (2.0, 1.0, 1.0)
+    # policy "model": the perception pipeline's (detector, grasp) trainings of the same seed; a grasp of
+    # None is the box-centre rule (eval.pipeline.BOX_CENTRE)
+    pipeline: tuple[Train, Train | None] | None = None
+    conditions: str | None = None  # the pick scenes' lighting etc.: a CONDITIONS id over the pick preset
 
 
 @dataclass(frozen=True)
@@ -188,8 +192,12 @@ PLANS: dict[str, Plan] = {
         name="quick", base_preset="tiny",
         base_overrides={"image.width": 256, "image.height": 192, "pick.enabled": False},
         scenes=1000, condition_scenes=100, data_seed=12,
-        epochs={"yolov3_slim": 12, "imp_yolov3": 12, "odmf": 10, "ssd_r50": 10, "maskrcnn_rgbd": 8},
-        finetune_epochs=3, pick_rounds=10, pick_preset="tiny", pick_parcels=(6, 8),
+        # Epochs sized to the 2-hour budget (docs/report.md, "Profiles"): the detectors as measured
+        # (imp_yolov3 and ssd_r50 shorter); the crop and region models see 800 training scenes
+        # here, 4-5x the sets their quick profiles were measured on, so fewer epochs give as many steps.
+        epochs={"yolov3_slim": 12, "imp_yolov3": 10, "odmf": 10, "ssd_r50": 6, "maskrcnn_rgbd": 8,
+                "vsmt_kpnet": 2, "msst": 1, "parcelnet": 1, "gqcnn_suction": 1},
+        finetune_epochs=2, pick_rounds=10, pick_preset="tiny", pick_parcels=(6, 8),
         latency_warmup=3, latency_runs=20, floors=True,
         budget="the whole report in <= 2 hours on 2 cores with --seeds 2 (variants marked quick=False left out)"),
     "paper": Plan(
@@ -207,7 +215,6 @@ _PCT = dict(scale=100.0, digits=2)
 _LAT = dict(metric="latency_s", kind="timing", digits=4)
 _YOLO = Train("yolov3_slim")  # sparsity "cosine": the dynamic lambda_d of seed 000 eq. 2
 _NOT_HERE = "not implemented here (another group's published method)"
-_PIPELINE = "needs the perception pipeline in the pick test (pick-test --model), not on main yet"
 _SYNTH = "Our data are generated scenes (synth/), the paper's are real captures: absolute values are not comparable."
 _SCRATCH = ("Our models train from scratch at the profile's width and input size; the paper's start from "
             "ImageNet-pretrained backbones at full size.")
@@ -235,8 +242,15 @@ def _pn(backbone: str, cbam: bool = False) -> Train:
     return Train("parcelnet", config={"backbone": backbone, "cbam": cbam})
 
 
+# The perception pipelines in the pick test (pick-test --model), trained on the base dataset:
+# seed 000's system (the 40 %-pruned YOLOv3 and the E2E multi-task sorting net, its order by detection
+# score), and seed 003's (SSD and the box centre, in 450 lm pick scenes).
+_SYSTEM = Pick("model", "vsmt", pipeline=(replace(_YOLO, prune=0.4), _kp("e2e_multi")))
+_SSD_GRASP = Pick("model", "vsmf", pipeline=(Train("ssd_r50"), None), conditions="dim")
+
 _T3_ROWS = (Row("base", "YOLOv3 (Baseline)", train=_YOLO, x=0.0),) + tuple(
-    Row(f"p{int(r * 100)}", f"YOLOv3 ({int(r * 100)}%Pruned)", train=replace(_YOLO, prune=r), x=r)
+    Row(f"p{int(r * 100)}", f"YOLOv3 ({int(r * 100)}%Pruned)", train=replace(_YOLO, prune=r), x=r,
+        quick=r >= 0.4)  # quick: the ratios of the claims (budget)
     for r in (0.1, 0.2, 0.4, 0.6, 0.8))
 
 _T6_ORDERS = (("rsdnn", "RSDNN", "rsdnn", (2.0, 1.0, 1.0), True),
@@ -308,8 +322,8 @@ TABLES: tuple[TableSpec, ...] = (
               Col("acc", "Detection Accuracy (%)", "task.accuracy", "accuracy (%)", **_PCT)),
         notes=("Only our own row can be rebuilt, so no claim of this table is judged.", _SYNTH, _CPU)),
     TableSpec(
-        "000-SR", "000", "Robot sorting", "Robot sorting: the closed-loop pick test by policy and order",
-        rows=(Row("system", "Ours (UR-5, suction cup, Kinect V2)", why_not=_PIPELINE),) + tuple(
+        "000-SR", "000", "Robot sorting", "The closed-loop pick test by policy and order",
+        rows=(Row("system", "Ours (UR-5, suction cup, Kinect V2)", pick=_SYSTEM),) + tuple(
             Row(f"{pol}_{order}", label=f"{pol}, order {order}", pick=Pick(pol, order), quick=pol != "oracle" or
                 order == "vsmf")
             for pol in ("oracle", "heuristic") for order in ("rsdnn", "vsmt", "vsmf")) + (
@@ -321,8 +335,10 @@ TABLES: tuple[TableSpec, ...] = (
         notes=("Simulated suction picking (eval/pick_test.py) on generated stacks of the profile's pick scenes, "
                "not a UR-5 in a laboratory.",
                "oracle: ground-truth labels and physics-checked picks (the ceiling); heuristic: RANSAC face of the "
-               "highest visible parcel on perfect instance masks; random: the floor. None is the paper's learned "
-               "system, whose row waits for the perception pipeline.")),
+               "highest visible parcel on perfect instance masks; random: the floor. Ours: the paper's system as the "
+               "pick test's model policy (the 40 %-pruned yolov3_slim of Table 3 and the E2E multi-task "
+               "vsmt_kpnet of Table 5, trained on the base dataset; order by detection score), seeing only the "
+               "rendered RGB-D.")),
     TableSpec(
         "001-T2", "001", "Table 2", "OD-MF ablation: multi-modal information and self-attention",
         rows=(Row("base", "YOLOv5s (Baseline)", train=_odmf(False, False, False)),
@@ -438,8 +454,8 @@ TABLES: tuple[TableSpec, ...] = (
                   eval_on="occlusion50_dim"),
               Row("tilt", (MEAN_ROW, "45° pose (450 lm) (%)"), "45° pose (450 lm)", train=Train("ssd_r50"),
                   eval_on="tilt45_dim"),
-              Row("grasps", (MEAN_ROW, "Successful grasps (450 lm)"), "successful grasps (450 lm)",
-                  why_not="needs SSD-driven picking in the pick test (pick-test --model)")),
+              Row("grasps", (MEAN_ROW, "Successful grasps (450 lm)"), "successful grasps (450 lm)", pick=_SSD_GRASP,
+                  metrics={"ap": "sorting_success_pick"})),
         cols=(Col("ap", None, "AP50", "AP50 (%)", **_PCT),),
         claims=(Claim("Detection is better under 1600 lm than under 450 lm", "bright", "dim", "ap"),
                 Claim("50 % occlusion lowers detection", "dim", "occ", "ap"),
@@ -449,7 +465,11 @@ TABLES: tuple[TableSpec, ...] = (
                "over parcels of the condition suites (synth/presets dim, bright, occlusion50, tilt45; occlusion and "
                "camera at 450 lm), each a test-only generated set.",
                "Our SSD trains on the base dataset (default lighting 800-1200 lm, camera tilt 0-25°) and meets the "
-               "conditions at test time only.", _SCRATCH)),
+               "conditions at test time only.",
+               "Successful grasps: the paper's is the mean over objects of the share of three tries that held "
+               "(a fraction: 0.78 = 78 %); ours is the pick test's success per pick (%) with the SSD run and the "
+               "box-centre grasp (the thesis's rule) on 450 lm pick scenes, the parcel under the grasp counted.",
+               _SCRATCH)),
     TableSpec(
         "003-T4.2", "003", "Table 4.2", "SSD speed against input size",
         rows=tuple(Row(f"s{s}", f"{s} x {s}", train=Train("ssd_r50", config={"input_size": s}), untrained=True,
@@ -490,7 +510,7 @@ TABLES: tuple[TableSpec, ...] = (
         notes=("Counted on the paper profile's configuration.",)),
     TableSpec(
         "004-T4", "004", "Table 4", "ParcelNet: TOP1 with and without CBAM",
-        rows=(Row("cbam", "ParcelNet(D169)+CBAM", train=_pn("d169", True)),
+        rows=(Row("cbam", "ParcelNet(D169)+CBAM", train=_pn("d169", True), quick=False),
               Row("plain", "ParcelNet(D169)", train=_pn("d169"))),
         cols=(Col("top1", "Top1 (%)", "TOP1", "TOP1 (%)", **_PCT),),
         claims=(Claim("CBAM raises TOP1", "cbam", "plain", "top1"),),

@@ -25,8 +25,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                                 "(the 'order' field, 0 = first). Writes the results file, optionally the regions "
                                 "maps and a latency record with each stage's time.")
     p.add_argument("--detector", type=Path, required=True, metavar="RUN", help="run folder of a detection model")
-    p.add_argument("--grasp", type=Path, required=True, metavar="RUN",
-                   help="run folder of a grasp-region model (vsmt_kpnet, msst, parcelnet, gqcnn_suction)")
+    p.add_argument("--grasp", type=str, required=True, metavar="RUN",
+                   help="run folder of a grasp-region model (vsmt_kpnet, msst, parcelnet, gqcnn_suction), or "
+                        "box_centre: no model, the detection box's centre (seed 003's rule)")
     p.add_argument("--order", choices=("rsdnn", "vsmt", "vsmf"), default="vsmf",
                    help="sorting order: rsdnn nearest to the robot, vsmt highest detection score, vsmf seed 001 "
                         "eq. 3 (default vsmf)")
@@ -70,13 +71,13 @@ def run(args: argparse.Namespace) -> int:
     out = pipe.run_dataset(args.data, args.split, seed=args.seed, warmup=args.warmup,
                            progress=lambda it, total: progress(it, total=total, desc="pipeline", unit="img"))
     if args.regions is not None and out.regions is None:
-        raise ParcelDataError(f"the grasp model {pipe.grasp_entry.name!r} gives no regions map", field="--regions",
+        raise ParcelDataError(f"the grasp model {pipe.grasp_name!r} gives no regions map", field="--regions",
                               hint="drop --regions; --regions needs a region model (msst, parcelnet)")
     io.atomic_write_json(args.out, out.results)
     write_run_record(args.out, args, {"pipeline": pipe.describe()})
     c = out.counts
     print(f"{c['detections']} predictions on {c['images']} images ({c['with_grasp']} with a grasp pose, "
-          f"route {pipe.grasp_entry.task.name}: {pipe.route}) -> {args.out}")
+          f"route {pipe.route}) -> {args.out}")
     opts = ""
     if args.regions is not None:
         write_regions(args.regions, out.regions)

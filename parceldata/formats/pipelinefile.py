@@ -2,7 +2,8 @@
 pipeline and its settings. A YAML mapping::
 
     detector: runs/yolo          # a run folder of `parceldata train` / `prune` (a detection model)
-    grasp: runs/msst             # a run folder of a grasp-region model (keypoints, regions or suction)
+    grasp: runs/msst             # a run folder of a grasp-region model (keypoints, regions or suction),
+                                 # or box_centre: no model, the detection box's centre (seed 003's rule)
     order: vsmf                  # optional: rsdnn | vsmt | vsmf (default vsmf)
     score_threshold: 0.5         # optional: detections below it are dropped (default 0.5)
     max_detections: 20           # optional: at most this many detections per image (default: all)
@@ -21,9 +22,10 @@ from typing import Any
 from parceldata.errors import FormatError
 
 RUN_KEYS = ("detector", "grasp")
+BOX_CENTRE = "box_centre"  # the grasp without a model (parceldata.eval.pipeline.BOX_CENTRE)
 
 
-def read_pipeline_file(path: str | Path) -> tuple[dict[str, Path], dict[str, Any]]:
+def read_pipeline_file(path: str | Path) -> tuple[dict[str, Path | str], dict[str, Any]]:
     """(``{"detector": run folder, "grasp": run folder}``, the other settings as given) of a pipeline file."""
     import yaml
 
@@ -44,6 +46,9 @@ def read_pipeline_file(path: str | Path) -> tuple[dict[str, Path], dict[str, Any
         if not isinstance(v, str) or not v.strip():
             raise FormatError("must name a run folder (a path)", file=path, field=key,
                               hint=f"{key}: runs/NAME, the --out folder of `parceldata train`")
+        if key == "grasp" and v.strip() == BOX_CENTRE:
+            runs[key] = BOX_CENTRE
+            continue
         run = Path(v).expanduser()
         runs[key] = run if run.is_absolute() else (path.resolve().parent / run)
     settings = {k: v for k, v in data.items() if k not in RUN_KEYS}

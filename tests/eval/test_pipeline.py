@@ -256,6 +256,33 @@ def test_suction_route_lifts_the_point_onto_its_local_plane(toy_dataset, truth):
     assert len(errs) >= 10 and np.mean(errs) < 4.0 and max(errs) < 8.0
 
 
+def test_box_centre_route_poses_the_box_centre_on_its_local_plane(toy_dataset, truth):
+    """No grasp model (seed 003's rule): the grasp pixel is the detection box's centre, lifted onto the RANSAC
+    plane of the depth within the cup's radius, like a suction pixel."""
+    det = (_entry("truth_detector", DETECTION), _TruthDetector(truth))
+    pipe = Pipeline(det, None, PipelineConfig(score_threshold=0.0, order="vsmt"))
+    assert pipe.route == "box_centre" and pipe.describe()["grasp"] == "box_centre"
+    out = pipe.run_dataset(toy_dataset, seed=0, warmup=0)
+    assert set(out.counts) >= {"route_box_centre"} and out.regions is None
+    near = []
+    for r in out.results:
+        if "grasp" not in r:
+            continue
+        x, y, w, h = r["bbox"]
+        assert r["grasp"]["point_px"] == pytest.approx([x + w / 2, y + h / 2], abs=1e-3)
+        sc = truth.data.scene(truth.data.scene_ids[r["image_id"] - 1])
+        K = np.asarray(sc.camera.K)
+        X, Y, Z = r["grasp"]["point_cam"]
+        assert [K[0, 0] * X / Z + K[0, 2], K[1, 1] * Y / Z + K[1, 2]] == pytest.approx(r["grasp"]["point_px"], abs=0.05)
+        u, v = (int(c) for c in r["grasp"]["point_px"])
+        depth = camera.depth_png_to_metres(truth.data.arrays(sc, need=("depth",)).depth, sc.camera.depth_scale)
+        if depth[v, u] > 0:
+            near.append(abs(Z - float(depth[v, u])) < 0.01)
+    # Mostly on the sensor's surface at the centre; a centre on an edge between two parcels (an occluded
+    # box's centre) takes the local plane's depth, which may differ by a step there.
+    assert len(near) >= 10 and np.mean(near) >= 0.7
+
+
 def test_vsmf_order_is_eq3_over_the_parcels(toy_dataset, truth):
     """VS-MF with the true occlusion degrees: the order sorts S (seed 001 eq. 3) computed from the true
     normals and heights, within what the fitted poses can change (ties closer than 0.01)."""

@@ -214,6 +214,31 @@ def test_missing_models_and_unknown_config_fields_are_reported_not_raised():
     assert rp.status == "left out" and not rp.jobs
 
 
+def test_pipeline_pick_rows_depend_on_their_seeds_runs_and_carry_the_conditions():
+    """000-SR's system row is the pick test's model policy on the same seed's 40 %-pruned yolov3_slim and
+    E2E multi-task vsmt_kpnet; 003-T4.1's grasps row is ssd_r50 with the box centre in 450 lm scenes."""
+    from parceldata.eval.report import Planner
+    from parceldata.eval.report_jobs import Context
+
+    p = Planner("smoke", 2, Context())
+    rp = p.row(rt.get_table("000-SR"), rt.get_table("000-SR").row("system"))
+    for seed, src in enumerate(rp.jobs):
+        pick = src["pick"]
+        assert pick.key["policy"] == "model" and pick.key["order"] == "vsmt" and set(pick.deps) == {"detector", "grasp"}
+        det, grasp = pick.deps["detector"], pick.deps["grasp"]
+        assert det.key["finetune"] and det.key["seed"] == seed and det.deps["pruned"].key == {"ratio": 0.4}
+        assert grasp.key["model"] == "vsmt_kpnet" and grasp.key["config"] == {"structure": "e2e_multi"}
+        assert grasp.key["seed"] == seed and "overrides" not in pick.key
+    assert rp.jobs[0]["pick"].hash != rp.jobs[1]["pick"].hash
+    # The same trainings as Table 3's 40 % row and Table 5's E2E multi-task row (one cached job each).
+    t3 = p.row(rt.get_table("000-T3"), rt.get_table("000-T3").row("p40"))
+    assert t3.jobs[0]["eval"].deps["run"] is rp.jobs[0]["pick"].deps["detector"]
+    rp = p.row(rt.get_table("003-T4.1"), rt.get_table("003-T4.1").row("grasps"))
+    pick = rp.jobs[0]["pick"]
+    assert set(pick.deps) == {"detector"} and pick.deps["detector"].key["model"] == "ssd_r50"
+    assert pick.key["overrides"]["lighting"] == {"level": "dim", "lumens": [450.0, 450.0]}
+
+
 # --------------------------------------------------------------------------- end to end ------
 
 class _Tables(html.parser.HTMLParser):
@@ -277,7 +302,9 @@ def test_smoke_report_of_two_tables_end_to_end(tmp_path):
     # every verdict of the smoke profile is "not meaningful"; the tables were rebuilt
     assert res.claims and {c.label for c in res.claims} == {vd.NOT_MEANINGFUL}
     assert [t.status for t in res.tables] == ["ok", "ok"]
-    assert "not rebuilt" in md and "successful grasps" in md  # a row that cannot be rebuilt says why
+    # seed 003's grasps: the pick test of the SSD run with the box centre (smoke: its few picks, or none)
+    grasps = next(line for line in md.splitlines() if line.startswith("| successful grasps (450 lm) |"))
+    assert "0.64" in grasps and ("n/a: sorting_success_pick not produced" in grasps or "%" not in grasps)
     # the HTML holds every table of the Markdown, cell for cell, and inlines every figure
     parser = _Tables()
     parser.feed(page)
@@ -290,14 +317,14 @@ def test_smoke_report_of_two_tables_end_to_end(tmp_path):
     # paper values beside ours
     assert "| 1600 lm | 98.15 |" in md and "| 500 x 500 | 25 |" in md
     first = _statuses(out)
-    assert set(first.values()) == {"ran"} and len(first) == 14
+    assert set(first.values()) == {"ran"} and len(first) == 15
 
     # a second call does no work: every job is a cache hit, none ran (jobs.log of both calls)
     res2 = build_report("smoke", out, tables=",".join(rt.DEMO_TABLES), seeds=1, workers=1, threads=1,
                         progress=False, log=lambda m: None)
     assert set(_statuses(out).values()) == {"cached"}
     log = [json.loads(x) for x in (out / "cache" / "jobs.log").read_text().splitlines()]
-    assert sum(x["status"] == "ran" for x in log) == 14 and sum(x["status"] == "cached" for x in log) == 14
+    assert sum(x["status"] == "ran" for x in log) == 15 and sum(x["status"] == "cached" for x in log) == 15
     assert res2.markdown.read_text().split("## Profile settings")[1].split("## Jobs")[0] == \
         md.split("## Profile settings")[1].split("## Jobs")[0]  # the same tables from the cache
 

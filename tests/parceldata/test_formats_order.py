@@ -72,6 +72,8 @@ def test_pipeline_file(tmp_path):
     runs, settings = read_pipeline_file(p)
     assert runs == {"detector": tmp_path.resolve() / "cfg" / ".." / "runs" / "yolo", "grasp": Path("/abs/msst")}
     assert settings == {"order": "vsmt", "k": (1, 1, 1)}
+    p.write_text("detector: runs/yolo\ngrasp: box_centre\n")  # no grasp model: seed 003's box centre
+    assert read_pipeline_file(p)[0]["grasp"] == "box_centre"
     for text, field in [("grasp: x\n", "detector"), ("detector: a\ngrasp: 3\n", "grasp"), ("- a\n", None)]:
         p.write_text(text)
         with pytest.raises(FormatError) as e:
