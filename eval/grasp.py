@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from parceldata import camera, geometry, labels
+from parceldata.camera import lift_pixel  # noqa: F401 - part of this module's API
 
 
 @dataclass(frozen=True)
@@ -82,24 +83,6 @@ def grasp_pose_from_region(
         n_points=len(pts),
         inlier_ratio=float(plane.inliers.mean()),
     )
-
-
-def lift_pixel(uv: np.ndarray, depth_m: np.ndarray, K: np.ndarray, window: int = 1) -> np.ndarray | None:
-    """Back-project pixel (u, v) with the median of the valid depths in a (2w+1)² window, or None.
-
-    The window makes the lift robust to a single missing or noisy reading at the keypoint.
-    """
-    h, w = depth_m.shape
-    c, r = int(round(float(uv[0]))), int(round(float(uv[1])))
-    if not (0 <= r < h and 0 <= c < w):
-        return None
-    patch = np.asarray(
-        depth_m[max(0, r - window) : r + window + 1, max(0, c - window) : c + window + 1], np.float64
-    )
-    valid = patch[np.isfinite(patch) & (patch > 0)]
-    if valid.size == 0:
-        return None
-    return camera.backproject(np.asarray(uv, np.float64)[None], np.array([float(np.median(valid))]), K)[0]
 
 
 def grasp_pose_from_keypoints(

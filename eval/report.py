@@ -146,7 +146,7 @@ class Planner:
             return self.graph.add(Job("train", key, {"data": base, "pruned": pr},
                                       label=f"fine-tune {src.label} pruned {t.prune:.0%}"))
         iw = self._iw(t.model)
-        epochs = self.plan.epochs.get(t.model, self.plan.default_epochs)
+        epochs = self.plan.epochs_for(t)
         key = {**common, "config": dict(t.config), "train": dict(t.train), "epochs": epochs,
                "init_weights": iw[0] if iw else None, "init_weights_sha": iw[1] if iw else None}
         cfg = ", ".join(f"{k}={v}" for k, v in t.config.items())

@@ -167,7 +167,9 @@ class Plan:
     scenes: int = 10
     condition_scenes: int = 4  # test-only scenes per condition suite
     data_seed: int = 0
-    epochs: dict[str, int] = field(default_factory=dict, hash=False)  # per model; absent: the model profile's
+    # per model, or per "model (field=value, ...)" of a row's Train.config (checked first); absent: the
+    # model profile's
+    epochs: dict[str, int] = field(default_factory=dict, hash=False)
     default_epochs: int | None = None  # models absent from ``epochs`` (None: the model profile's)
     finetune_epochs: int = 1  # after pruning
     pick_rounds: int = 1
@@ -177,6 +179,11 @@ class Plan:
     latency_runs: int = 3
     floors: bool = False  # a model below its floor gets no verdict
     budget: str = ""  # the profile's time budget, as the issue states it
+
+    def epochs_for(self, t: Train) -> int | None:
+        """The epochs of training ``t`` (see ``epochs``)."""
+        cfg = ", ".join(f"{k}={v}" for k, v in t.config.items())
+        return self.epochs.get(f"{t.model} ({cfg})", self.epochs.get(t.model, self.default_epochs))
 
 
 PLANS: dict[str, Plan] = {
@@ -192,13 +199,14 @@ PLANS: dict[str, Plan] = {
         name="quick", base_preset="tiny",
         base_overrides={"image.width": 256, "image.height": 192, "pick.enabled": False},
         scenes=1000, condition_scenes=100, data_seed=12,
-        # Epochs sized to the 2-hour budget (docs/report.md, "Profiles"): the detectors as measured
-        # (imp_yolov3 and ssd_r50 shorter); the crop and region models see 800 training scenes
-        # here, 4-5x the sets their quick profiles were measured on, so fewer epochs give as many steps.
-        epochs={"yolov3_slim": 12, "imp_yolov3": 10, "odmf": 10, "ssd_r50": 6, "maskrcnn_rgbd": 8,
-                "vsmt_kpnet": 2, "msst": 1, "parcelnet": 1, "gqcnn_suction": 1},
-        finetune_epochs=2, pick_rounds=10, pick_preset="tiny", pick_parcels=(6, 8),
-        latency_warmup=3, latency_runs=20, floors=True,
+        # Epochs sized to the 2-hour budget from the training rates measured on this data (docs/report.md,
+        # "Profiles"): yolov3_slim's lambda_d runs as measured (12 epochs, AP50 0.35); the other detectors
+        # far shorter than their floors need (SSD-R50 trains at ~1.7 images/s on one core); the crop and
+        # region models see 800 training scenes, 4-5x the sets their quick profiles were measured on.
+        epochs={"yolov3_slim": 12, "yolov3_slim (sparsity=none, fusion=False)": 5, "imp_yolov3": 5, "odmf": 3,
+                "ssd_r50": 2, "maskrcnn_rgbd": 8, "vsmt_kpnet": 3, "msst": 1, "parcelnet": 1, "gqcnn_suction": 1},
+        finetune_epochs=1, pick_rounds=10, pick_preset="tiny", pick_parcels=(6, 8),
+        latency_warmup=2, latency_runs=10, floors=True,
         budget="the whole report in <= 2 hours on 2 cores with --seeds 2 (variants marked quick=False left out)"),
     "paper": Plan(
         # Seed 000: 2140 / 400 / 400 images of 640x480 (Kinect V2); the models' paper profiles.
@@ -281,7 +289,7 @@ TABLES: tuple[TableSpec, ...] = (
     TableSpec(
         "000-T4", "000", "Table 4", "Dynamic against fixed sparsity weights",
         rows=tuple(Row(f"{tag}_{int(r * 100)}", f"{paper} / {int(r * 100)}%", train=replace(tr, prune=r),
-                       quick=r == 0.4 and tag != "f05")  # quick: 40 % against fixed 0.001 only (budget)
+                       quick=False)  # left out of quick: two more 12-epoch trainings (budget)
                    for tag, paper, tr in (("f05", "fixed 0.0005", _fixed(0.0005)), ("f1", "fixed 0.001", _fixed(0.001)),
                                           ("dyn", "λd (λs = 0.001, λf = 0.0005)", _YOLO))
                    for r in (0.2, 0.4)),

@@ -488,7 +488,7 @@ def _kp_val_outputs(model: KpNet, ds: Any, device: str, batch_size: int) -> tupl
     faces_c, faces_v, cache = [], [], {}
     for ref in ds.items:
         if ref.scene_index not in cache:
-            cache[ref.scene_index] = {p.instance_id: p for p in ds.data.scene(ds.ids[ref.scene_index]).parcels}
+            cache[ref.scene_index] = {p.instance_id: p for p in ds.scene(ref.scene_index).parcels}
         face = cache[ref.scene_index][ref.instance_id].sorting_face
         faces_c.append(face.complete if face is not None else None)
         faces_v.append(face.visible if face is not None else None)
@@ -505,39 +505,23 @@ def _kp_val_outputs(model: KpNet, ds: Any, device: str, batch_size: int) -> tupl
     return (payload,)
 
 
-def lift_keypoint(uv: np.ndarray, depth_m: np.ndarray, K: np.ndarray, window: int = 1) -> np.ndarray | None:
-    """Pixel (u, v) back-projected with the median valid depth of its (2w+1)² window, or None.
-
-    The same rule as ``parceldata.eval.grasp.lift_pixel``, which models may not import (layering)."""
-    from parceldata import camera
-
-    h, w = depth_m.shape
-    c, r = int(round(float(uv[0]))), int(round(float(uv[1])))
-    if not (0 <= r < h and 0 <= c < w):
-        return None
-    patch = np.asarray(depth_m[max(0, r - window):r + window + 1, max(0, c - window):c + window + 1], np.float64)
-    valid = patch[np.isfinite(patch) & (patch > 0)]
-    if valid.size == 0:
-        return None
-    return camera.backproject(np.asarray(uv, np.float64)[None], np.array([float(np.median(valid))]), K)[0]
-
-
 def keypoint_normal_cam(keypoints_uv: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> np.ndarray | None:
     """Seed 000 eq. 11: n = P1P2 x P1P3 of P1, P2, P3 lifted with depth (camera frame), oriented outward
     (towards the camera), from the core's ``parceldata.geometry.keypoint_normal``; None when a point
     has no depth or the three are collinear. ``keypoints_uv`` (4, 2) image pixels, ``depth_m`` (H, W)
     metres (0 = no reading). ``parceldata.eval.grasp.grasp_pose_from_keypoints`` is the same rule."""
     from parceldata import geometry, labels
+    from parceldata.camera import lift_pixel
 
     kp = np.asarray(keypoints_uv, np.float64).reshape(4, 2)
-    pts = [lift_keypoint(kp[i], depth_m, K) for i in range(3)]
+    pts = [lift_pixel(kp[i], depth_m, K) for i in range(3)]
     if any(p is None for p in pts):
         return None
     try:
         n = geometry.keypoint_normal(*pts)
     except ValueError:
         return None
-    centre = lift_keypoint(labels.diagonal_intersection(kp), depth_m, K)
+    centre = lift_pixel(labels.diagonal_intersection(kp), depth_m, K)
     return geometry.orient_towards(n, -(centre if centre is not None else np.mean(pts, axis=0)))
 
 

@@ -57,7 +57,7 @@ from parceldata.models.tasks import Task
 from torch import nn
 
 from parceldata import crops, io, transforms
-from parceldata.datasets import _SceneDataset
+from parceldata.datasets import ParcelCropDataset
 from parceldata.schema import CATEGORIES
 
 # torchvision.models.swin_t's architecture (Liu et al. 2021, Swin-T).
@@ -306,13 +306,7 @@ class _Raw(nn.Module):
 
 # --------------------------------------------------------------------------------- the dataset -----
 
-@dataclass(frozen=True)
-class _Ref:
-    scene_index: int
-    instance_id: int
-
-
-class RegionCropDataset(_SceneDataset):
+class RegionCropDataset(ParcelCropDataset):
     """One item per visible parcel (area > 0): its crop and its own regions target.
 
     Item: ``(rgb (3, S, S) float32 in [0, 1], target)`` with ``regions`` (S, S) int64 (1 on this
@@ -328,44 +322,31 @@ class RegionCropDataset(_SceneDataset):
     def __init__(self, root: str | Path, split: str | None = None, *, modality: str = "rgb", crop_size: int = 96,
                  margin: float = 0.15, jitter: crops.Jitter | None = None,
                  augment: transforms.AugmentConfig | None = None, train: bool = False, seed: int = 0) -> None:
-        super().__init__(root, split, modality)
-        self.crop_size, self.margin, self.seed, self.train = crop_size, margin, seed, train
-        self.jitter = jitter if train else None
+        super().__init__(root, split, modality=modality, crop_size=crop_size, margin=margin,
+                         jitter=jitter if train else None, seed=seed)
+        self.train = train
         self.pipeline = None
         if augment is not None and train:
             with warnings.catch_warnings():  # an empty Compose warns that its box processor is idle
                 warnings.simplefilter("ignore", UserWarning)
                 pipeline = transforms.build_pipeline(augment, train=True)
             self.pipeline = pipeline if pipeline.transforms else None
-        self.items: list[_Ref] = []
-        for si, sid in enumerate(self.ids):
-            for p in self.data.scene(sid).parcels:
-                if p.area > 0:
-                    self.items.append(_Ref(si, p.instance_id))
-
-    def __len__(self) -> int:
-        return len(self.items)
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        ref = self.items[i]
-        scene, a, depth_m = self._load(ref.scene_index)
-        p = next(q for q in scene.parcels if q.instance_id == ref.instance_id)
-        seed = transforms.sample_seed(self.seed, self.epoch, i)
-        rng = np.random.default_rng(seed) if self.jitter is not None else None
-        S = self.crop_size
-        M = crops.crop_matrix(p.bbox, S, margin=self.margin, jitter=self.jitter, rng=rng)
+        c = self.crop(i)
+        p, M, a, S = c.parcel, c.M, c.arrays, self.crop_size
         own = np.where(a.instances == p.instance_id, a.regions, 0).astype(np.uint8)
         rgb = crops.warp(a.rgb, M, S)
         region = crops.warp(own, M, S, nearest=True)
-        depth = crops.warp(depth_m.astype(np.float32), M, S, nearest=True) if depth_m is not None else None
+        depth = crops.warp(c.depth_m.astype(np.float32), M, S, nearest=True) if c.depth_m is not None else None
         if self.pipeline is not None:
-            out = transforms.apply(self.pipeline, seed, image=rgb, depth=depth, regions=region)
+            out = transforms.apply(self.pipeline, c.seed, image=rgb, depth=depth, regions=region)
             rgb, region, depth = out["image"], out["regions"], out.get("depth")
         target = {"regions": torch.as_tensor(np.ascontiguousarray(region), dtype=torch.int64),
                   "occlusion": torch.tensor(float(p.occlusion_degree or 0.0), dtype=torch.float32),
                   "occlusion_valid": torch.tensor(p.occlusion_degree is not None),
                   "crop_matrix": torch.as_tensor(M, dtype=torch.float64),
-                  "image_id": torch.tensor(self.image_ids[scene.scene_id]),
+                  "image_id": torch.tensor(self.image_ids[c.scene.scene_id]),
                   "instance_id": torch.tensor(p.instance_id)}
         if depth is not None:
             d, valid = normalise_depth(np.ascontiguousarray(depth))

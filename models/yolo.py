@@ -437,8 +437,8 @@ def fit_anchors(cfg: YoloConfig, dataset) -> YoloConfig:
     if cfg.anchors is not None:
         return cfg
     wh = []
-    for sid in dataset.ids:
-        scene = dataset.data.scene(sid)
+    for i in range(len(dataset.ids)):
+        scene = dataset.scene(i)  # parsed once, then reused by the training epochs
         sx, sy = cfg.input_size / scene.camera.width, cfg.input_size / scene.camera.height
         wh.extend((p.bbox[2] * sx, p.bbox[3] * sy) for p in scene.parcels if p.area > 0)
     return replace(cfg, anchors=kmeans_anchors(np.array(wh), 9, seed=0))

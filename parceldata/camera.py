@@ -44,6 +44,24 @@ def backproject(uv: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> np.ndarra
     return np.stack([x, y, z], axis=1)
 
 
+def lift_pixel(uv: np.ndarray, depth_m: np.ndarray, K: np.ndarray, window: int = 1) -> np.ndarray | None:
+    """Back-project pixel (u, v) with the median of the valid depths (finite, > 0) in its (2w+1)² window
+    (clipped at the image border), or None when it lies outside the image or the window has none.
+
+    The window makes the lift robust to a single missing or noisy reading at the pixel (a keypoint, a
+    grasp point); ``window=0`` reads the pixel alone.
+    """
+    h, w = depth_m.shape
+    c, r = int(round(float(uv[0]))), int(round(float(uv[1])))
+    if not (0 <= r < h and 0 <= c < w):
+        return None
+    patch = np.asarray(depth_m[max(0, r - window):r + window + 1, max(0, c - window):c + window + 1], np.float64)
+    valid = patch[np.isfinite(patch) & (patch > 0)]
+    if valid.size == 0:
+        return None
+    return backproject(np.asarray(uv, np.float64)[None], np.array([float(np.median(valid))]), K)[0]
+
+
 def depth_to_points(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Back-project an (H, W) metric depth map, skipping zeros (no reading) and non-finite values.

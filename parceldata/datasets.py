@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -60,13 +61,25 @@ class _SceneDataset(Dataset):
         self.epoch = 0
         # The COCO export's image ids: 1-based positions in the whole dataset's scene order.
         self.image_ids = {sid: k + 1 for k, sid in enumerate(self.data.scene_ids)}
+        # Parsed scene records (frozen dataclasses, a few kB each), kept after the first read: parsing
+        # scene.json is ~13 ms a scene, a tenth of a detector's training step per image on the CPU
+        # and more for the crop datasets, which read each scene once per parcel.
+        self._records: dict[str, Scene] = {}
 
     def set_epoch(self, epoch: int) -> None:
         """Change the augmentation stream (call once per epoch)."""
         self.epoch = epoch
 
+    def scene(self, i: int) -> Scene:
+        """The record of scene ``i`` of this split (parsed once)."""
+        sid = self.ids[i]
+        rec = self._records.get(sid)
+        if rec is None:
+            rec = self._records[sid] = self.data.scene(sid)
+        return rec
+
     def _load(self, i: int) -> tuple[Scene, io.SceneArrays, np.ndarray | None]:
-        scene = self.data.scene(self.ids[i])
+        scene = self.scene(i)
         need = ("rgb", "instances", "regions") + (("depth",) if self.modality != "rgb" else ())
         arrays = self.data.arrays(scene, need=need)
         depth_m = None
@@ -178,7 +191,49 @@ class _CropRef:
     instance_id: int
 
 
-class KeypointPoseDataset(_SceneDataset):
+@dataclass
+class ParcelCrop:
+    """One item of a :class:`ParcelCropDataset` before its subclass builds the target."""
+
+    scene: Any  # the scene record (parceldata.records.Scene)
+    arrays: Any  # its arrays (rgb, instances, regions, ...)
+    depth_m: np.ndarray | None  # (H, W) metres, for the rgbd modality
+    parcel: Any  # the parcel record
+    M: np.ndarray  # (2, 3) image pixel centres -> crop pixel centres (parceldata.crops)
+    seed: int  # the item's sample seed (seed, epoch, index): for its augmentation
+
+
+class ParcelCropDataset(_SceneDataset):
+    """One item per parcel that :meth:`keep` accepts: a square crop around its box (``parceldata.crops``),
+    ``crop_size`` pixels, with ``margin`` context; ``jitter`` (training) moves and scales the box, drawn
+    from (seed, epoch, item). Subclasses build the crop's target in ``__getitem__`` from :meth:`crop`;
+    the crop models of seed 000 (keypoints) and seed 001 (regions) share this."""
+
+    def __init__(self, root: str | Path, split: str | None = None, *, modality: str = "rgb", crop_size: int = 64,
+                 margin: float = 0.15, jitter: crops.Jitter | None = None, seed: int = 0) -> None:
+        super().__init__(root, split, modality)
+        self.crop_size, self.margin, self.jitter, self.seed = crop_size, margin, jitter, seed
+        self.items: list[_CropRef] = [_CropRef(si, p.instance_id) for si in range(len(self.ids))
+                                      for p in self.scene(si).parcels if self.keep(p)]
+
+    def keep(self, p: Any) -> bool:
+        """Whether parcel ``p`` is an item (default: every visible parcel)."""
+        return p.area > 0
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def crop(self, i: int) -> ParcelCrop:
+        ref = self.items[i]
+        scene, a, depth_m = self._load(ref.scene_index)
+        p = next(q for q in scene.parcels if q.instance_id == ref.instance_id)
+        seed = transforms.sample_seed(self.seed, self.epoch, i)
+        rng = np.random.default_rng(seed) if self.jitter is not None else None
+        M = crops.crop_matrix(p.bbox, self.crop_size, margin=self.margin, jitter=self.jitter, rng=rng)
+        return ParcelCrop(scene, a, depth_m, p, M, seed)
+
+
+class KeypointPoseDataset(ParcelCropDataset):
     """One item per parcel with keypoints: a square crop around its box, resized to ``crop_size``.
 
     Target: ``keypoints`` (4, 2) float32 in crop pixels, ``visibility`` (4,), ``normal_cam`` (3,),
@@ -187,32 +242,14 @@ class KeypointPoseDataset(_SceneDataset):
     Parcels without keypoints, or without a grasp normal, are skipped.
     """
 
-    def __init__(self, root: str | Path, split: str | None = None, *, modality: str = "rgb",
-                 crop_size: int = 64, margin: float = 0.15, jitter: crops.Jitter | None = None,
-                 seed: int = 0) -> None:
-        super().__init__(root, split, modality)
-        self.crop_size = crop_size
-        self.margin = margin
-        self.jitter = jitter  # box noise while training (crops.Jitter), reseeded per (seed, epoch, item)
-        self.seed = seed
-        self.items: list[_CropRef] = []
-        for si, sid in enumerate(self.ids):
-            for p in self.data.scene(sid).parcels:
-                if p.keypoints is not None and p.area > 0 and p.grasp is not None and p.grasp.normal_cam:
-                    self.items.append(_CropRef(si, p.instance_id))
-
-    def __len__(self) -> int:
-        return len(self.items)
+    def keep(self, p: Any) -> bool:
+        return p.keypoints is not None and p.area > 0 and p.grasp is not None and bool(p.grasp.normal_cam)
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        ref = self.items[i]
-        scene, a, depth_m = self._load(ref.scene_index)
-        p = next(q for q in scene.parcels if q.instance_id == ref.instance_id)
-        rng = np.random.default_rng(transforms.sample_seed(self.seed, self.epoch, i)) if self.jitter else None
-        M = crops.crop_matrix(p.bbox, self.crop_size, margin=self.margin, jitter=self.jitter, rng=rng)
-        rgb = crops.warp(a.rgb, M, self.crop_size)
-        if depth_m is not None:
-            depth_m = crops.warp(depth_m, M, self.crop_size, nearest=True)
+        c = self.crop(i)
+        p, M, scene = c.parcel, c.M, c.scene
+        rgb = crops.warp(c.arrays.rgb, M, self.crop_size)
+        depth_m = crops.warp(c.depth_m, M, self.crop_size, nearest=True) if c.depth_m is not None else None
         kp = np.array([(k.u, k.v) for k in p.keypoints], np.float64)
         sp = p.sorting_position_px if p.sorting_position_px is not None else labels.diagonal_intersection(kp)
         target = {

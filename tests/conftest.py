@@ -20,6 +20,19 @@ def toy_dataset(tmp_path_factory):
 
 
 @pytest.fixture
+def one_torch_thread():
+    """Torch on one thread for the test (then as it was): the 2-core machine runs tests in parallel with
+    other work, and one thread makes CPU results and timings repeatable. Modules opt in with
+    ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture
 def toy_copy(toy_dataset, tmp_path):
     """A private copy of the toy dataset that a test may damage."""
     import shutil

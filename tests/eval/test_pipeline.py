@@ -43,13 +43,7 @@ from parceldata.formats import picklog
 from parceldata.formats.predictions import load_predictions_file
 from parceldata.schema import CATEGORIES
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,13 +15,7 @@ from parceldata.models.registry import get_model
 from parceldata import camera, crops, io, suction
 from parceldata.cli import main
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 K = camera.intrinsics(300.0, 300.0, 79.5, 59.5)

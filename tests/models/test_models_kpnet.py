@@ -21,12 +21,7 @@ from parceldata.errors import ConfigError
 ENTRY = get_model("vsmt_kpnet")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _cfg(structure: str, **kw) -> kpnet.KpNetConfig:

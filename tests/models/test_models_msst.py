@@ -17,13 +17,7 @@ from parceldata.models.registry import count_parameters, get_model
 from parceldata import crops, io
 from parceldata.cli import main
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _smoke(**kw) -> msst.MSSTConfig:

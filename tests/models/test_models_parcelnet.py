@@ -20,12 +20,7 @@ PAPER_COUNTS = {"ParcelNet(R50)": 25_671_747, "ParcelNet(R101)": 44_663_875, "Pa
                 "ParcelNet(D169)": 14_254_979, "ParcelNet(D169)+CBAM": 14_289_991}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("label", list(PAPER_COUNTS))

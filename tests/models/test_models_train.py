@@ -17,13 +17,7 @@ from parceldata import io
 from parceldata.cli import main
 from parceldata.datasets import DetectionDataset
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_lr_schedule_warmup_and_steps():

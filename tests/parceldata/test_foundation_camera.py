@@ -181,3 +181,19 @@ def test_projected_area_counts_the_face_outside_the_image():
     # Entirely inside: the same count as the in-image raster.
     tri2 = tri + [25.0, 0.0]
     assert labels.projected_area_px(tri2, 30, 60) == masks.rasterize_triangles(tri2, 30, 60).sum() == 800
+
+
+def test_lift_pixel_takes_the_window_median_of_valid_depths():
+    """Analytic: f = 500 px, principal point (80, 60); a pixel 50 px right of it at 1 m lies 0.1 m right."""
+    K = camera.intrinsics(500.0, 500.0, 80.0, 60.0)
+    depth = np.full((120, 160), 1.0, np.float32)
+    assert camera.lift_pixel(np.array([130.0, 60.0]), depth, K) == pytest.approx([0.1, 0.0, 1.0])
+    depth[60, 130] = 0.0  # a missing reading at the pixel: its 3x3 window still has 8
+    depth[59, 129] = 5.0  # one outlier in the window: the median ignores it
+    assert camera.lift_pixel(np.array([130.0, 60.0]), depth, K) == pytest.approx([0.1, 0.0, 1.0])
+    assert camera.lift_pixel(np.array([130.0, 60.0]), depth, K, window=0) is None  # the pixel alone has none
+    depth[:] = np.nan
+    assert camera.lift_pixel(np.array([10.0, 10.0]), depth, K) is None
+    assert camera.lift_pixel(np.array([160.4, 10.0]), np.ones((120, 160)), K) is None  # rounds outside the image
+    # at the border the window is clipped, not wrapped
+    assert camera.lift_pixel(np.array([0.0, 0.0]), np.full((120, 160), 2.0), K) == pytest.approx([-0.32, -0.24, 2.0])
