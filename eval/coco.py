@@ -46,7 +46,7 @@ def coco_from_dict(dataset: dict[str, Any]) -> COCO:
     return coco
 
 
-def _results_for(results: list[dict[str, Any]], iou_type: str) -> list[dict[str, Any]]:
+def results_for(results: list[dict[str, Any]], iou_type: str) -> list[dict[str, Any]]:
     """Copies of ``results`` shaped for ``COCO.loadRes`` and ``iou_type``.
 
     ``loadRes`` takes its branch from the first entry and then mutates every entry, so each entry
@@ -86,7 +86,7 @@ def coco_metrics(
     quiet = _io.StringIO()
     with contextlib.redirect_stdout(quiet):
         if results:
-            dt = gt.loadRes(_results_for(results, iou_type))
+            dt = gt.loadRes(results_for(results, iou_type))
         else:  # loadRes cannot take an empty list (it reads anns[0]); an empty detection set is valid
             dt = COCO()
             dt.dataset = {

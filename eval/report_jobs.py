@@ -398,14 +398,14 @@ def pr_curve(gt: dict, results: list[dict]) -> dict[str, Any]:
     import io as _io
 
     import numpy as np
-    from parceldata.eval.coco import _results_for, coco_from_dict
+    from parceldata.eval.coco import results_for, coco_from_dict
     from pycocotools.cocoeval import COCOeval
 
     cg = coco_from_dict(gt)
     if not results or not gt["annotations"]:
         return {"recall": [], "precision": []}
     with _cl.redirect_stdout(_io.StringIO()):
-        dt = cg.loadRes(_results_for(results, "bbox"))
+        dt = cg.loadRes(results_for(results, "bbox"))
         ev = COCOeval(cg, dt, "bbox")
         ev.evaluate()
         ev.accumulate()

@@ -222,6 +222,7 @@ class Simulator:
         self._shape_of: dict[int, int] = {}  # instance id -> collision shape id
         self._untextured: dict[int, tuple[int, ParcelSpec, int]] = {}  # instance id -> (body, spec, tile px)
         self.static_bodies: list[int] = []
+        self._abort: str | None = None  # why this world must be resampled, found before it settled
 
     def reset(self) -> None:
         """Empty the world (``resetSimulation``) so a scene can be rebuilt from scratch in this client."""
@@ -315,12 +316,31 @@ class Simulator:
             body = self.drop_parcel(ps, visuals=visuals, texture_px=texture_px)
             if ph.drop_interval_steps > 0:
                 falling.append((body, 0))
+            if self._abort:
+                return
         while falling:  # the last ones land before settling starts
             falling = self._fall(falling, 10)
+            if self._abort:
+                return
+
+    def _fallen(self) -> str | None:
+        """The rejection of :meth:`problems` for the first parcel (by instance id) whose centre lies more than
+        ``workspace_margin_m`` below the support's surface, or None. Nothing lifts a parcel back from there
+        (it fell off the pallet or out of the bin onto the ground), so the attempt is rejected at once
+        instead of after its drops and settling: the accepted scenes, and the random stream, stay the same."""
+        lim = self.floor_z - self.physics.workspace_margin_m
+        for iid in sorted(self._body_of):
+            if self.pb.getBasePositionAndOrientation(self._body_of[iid])[0][2] < lim:
+                return f"out of workspace (parcel {iid})"
+        return None
 
     def _fall(self, falling: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
-        """Step ``n`` and return the parcels still falling (see :meth:`_drop_all`)."""
+        """Step ``n`` and return the parcels still falling (see :meth:`_drop_all`); none once a parcel has
+        fallen off the support (:meth:`_fallen`)."""
         self.step(n)
+        self._abort = self._abort or self._fallen()
+        if self._abort:
+            return []
         still = []
         for body, age in falling:
             age += n
@@ -568,8 +588,11 @@ class Simulator:
         ph = self.physics
         steps, calm = 0, 0
         while steps < ph.max_settle_steps:
+            if self._abort:  # rejected already (problems() says why): no point settling it
+                return SettleResult(steps, False)
             self.step(ph.check_every)
             steps += ph.check_every
+            self._abort = self._fallen()
             lin, ang = self.max_speeds()
             calm = calm + 1 if (lin < ph.rest_linear_mps and ang < ph.rest_angular_rps) else 0
             if calm >= ph.rest_checks:
@@ -593,6 +616,8 @@ class Simulator:
 
     def problems(self, spec: SceneSpec, settle: SettleResult) -> list[str]:
         """Why a settled scene must be resampled: exploded, interpenetrating, out of workspace, unsettled."""
+        if self._abort:
+            return [self._abort]
         ph = self.physics
         reasons = []
         lin, _ = self.max_speeds()

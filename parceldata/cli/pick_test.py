@@ -13,6 +13,7 @@ parceldata pick-test --policy oracle --order vsmf --k 2,1,1 --rounds 50 --seed 0
 parceldata evaluate --picks pick/picks.json
 parceldata pick-test --model pipeline.yaml --rounds 2 --seed 0 --preset tiny --out pick_model/
   # pipeline.yaml:  detector: runs/yolo   grasp: runs/msst   order: vsmf   score_threshold: 0.5
+  # (grasp: box_centre picks at the detection box's centre, seed 003's rule, with no grasp model)
 """
 
 
