@@ -398,7 +398,7 @@ def pr_curve(gt: dict, results: list[dict]) -> dict[str, Any]:
     import io as _io
 
     import numpy as np
-    from parceldata.eval.coco import results_for, coco_from_dict
+    from parceldata.eval.coco import coco_from_dict, results_for
     from pycocotools.cocoeval import COCOeval
 
     cg = coco_from_dict(gt)
