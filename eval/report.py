@@ -200,16 +200,18 @@ class Planner:
             return NOT_REBUILT, row.why_not
         if self.profile == "quick" and not row.quick:
             return LEFT_OUT, "left out of the quick profile to fit its budget"
-        if row.train is not None:
-            m = row.train.model
-            if m not in self.registered:
-                return NOT_REBUILT, f"model {m} not available"
-            try:
-                resolved_config(m, self.profile, row.train.config)
-            except (ValueError, TypeError) as e:
-                return NOT_REBUILT, f"model {m}: {e} (update its row in eval/report_tables.py)"
-        elif row.pick is None:
+        trains = [row.train] if row.train is not None else []
+        if row.pick is not None and row.pick.pipeline is not None:  # the model policy's runs
+            trains += [t for t in row.pick.pipeline if t is not None]
+        if row.train is None and row.pick is None:
             return NOT_REBUILT, "the row declares neither a model nor a pick test"
+        for t in trains:
+            if t.model not in self.registered:
+                return NOT_REBUILT, f"model {t.model} not available"
+            try:
+                resolved_config(t.model, self.profile, t.config)
+            except (ValueError, TypeError) as e:
+                return NOT_REBUILT, f"model {t.model}: {e} (update its row in eval/report_tables.py)"
         return OK, ""
 
     def row(self, spec: TableSpec, row: Row) -> RowPlan:

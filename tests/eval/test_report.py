@@ -237,6 +237,10 @@ def test_pipeline_pick_rows_depend_on_their_seeds_runs_and_carry_the_conditions(
     pick = rp.jobs[0]["pick"]
     assert set(pick.deps) == {"detector"} and pick.deps["detector"].key["model"] == "ssd_r50"
     assert pick.key["overrides"]["lighting"] == {"level": "dim", "lumens": [450.0, 450.0]}
+    # a pipeline of a model that is not registered is reported, like a trained row's
+    row = rt.get_table("000-SR").row("system")
+    bad = replace(row, pick=replace(row.pick, pipeline=(rt.Train("no_such_detector"), None)))
+    assert p.row(rt.get_table("000-SR"), bad).reason == "model no_such_detector not available"
 
 
 # --------------------------------------------------------------------------- end to end ------
