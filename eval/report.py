@@ -150,7 +150,14 @@ class Planner:
         key = {**common, "config": dict(t.config), "train": dict(t.train), "epochs": epochs,
                "init_weights": iw[0] if iw else None, "init_weights_sha": iw[1] if iw else None}
         cfg = ", ".join(f"{k}={v}" for k, v in t.config.items())
-        return self.graph.add(Job("train", key, {"data": base},
+        deps = {"data": base}
+        from parceldata.models.registry import get_model
+
+        if get_model(t.model).task.name == "suction":  # its labelled candidates first, once per dataset
+            deps["candidates"] = self.graph.add(Job(
+                "candidates", {"model": t.model, "profile": self.profile, "config": dict(t.config)}, {"data": base},
+                label=f"suction candidates of {t.model} on {base.label}"))
+        return self.graph.add(Job("train", key, deps,
                                   label=f"train {t.model}" + (f" ({cfg})" if cfg else "") + f" seed {seed}"))
 
     def eval(self, t: Train, seed: int, on: str) -> Job:

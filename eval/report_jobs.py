@@ -35,10 +35,10 @@ from typing import Any
 from parceldata import io
 
 CACHE_VERSION = 1  # bump when a job's outputs change meaning: every hash changes with it
-KINDS: tuple[str, ...] = ("dataset", "train", "prune", "eval", "latency", "params", "pick")
+KINDS: tuple[str, ...] = ("dataset", "candidates", "train", "prune", "eval", "latency", "params", "pick")
 RESUMABLE: frozenset[str] = frozenset({"dataset", "train"})
 EXCLUSIVE: frozenset[str] = frozenset({"latency"})
-POOL_PRIORITY: dict[str, int] = {"dataset": 0, "train": 1, "prune": 2}  # the others after them
+POOL_PRIORITY: dict[str, int] = {"dataset": 0, "candidates": 1, "train": 1, "prune": 2}  # the others after them
 DONE = "done.json"
 
 
@@ -360,6 +360,17 @@ def _train(key: dict, deps: dict, out: Path, ctx: Context) -> dict[str, Any]:
             "epochs": tc.epochs, "batch_size": tc.batch_size, "lr": tc.lr, "optimizer": tc.optimizer}
 
 
+def _candidates(key: dict, deps: dict, out: Path, ctx: Context) -> dict[str, Any]:
+    """A suction model's gripper-labelled candidates of the dataset, as ``parceldata train`` makes them
+    before it trains one (``DATASET/derived/suction_<hash>.json``): one job, so that the seeds' trainings
+    share one labelling instead of each labelling (or, in parallel, racing for) the same file."""
+    from parceldata.synth.suction_candidates import ensure_candidates
+
+    cfg = resolved_config(key["model"], key["profile"], key["config"])
+    path, made = ensure_candidates(deps["data"][0] / "data", cfg.candidates())
+    return {"path": str(path), "labelled_now": made}
+
+
 def _prune(key: dict, deps: dict, out: Path, ctx: Context) -> dict[str, Any]:
     import yaml
     from parceldata.models import prune, trainer
@@ -550,7 +561,7 @@ def _pick(key: dict, deps: dict, out: Path, ctx: Context) -> dict[str, Any]:
 
 
 RUNNERS: dict[str, Callable[[dict, dict, Path, Context], dict[str, Any]]] = {
-    "dataset": _dataset, "train": _train, "prune": _prune, "eval": _eval, "latency": _latency,
+    "dataset": _dataset, "candidates": _candidates, "train": _train, "prune": _prune, "eval": _eval, "latency": _latency,
     "params": _params, "pick": _pick,
 }
 

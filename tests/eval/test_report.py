@@ -243,6 +243,20 @@ def test_pipeline_pick_rows_depend_on_their_seeds_runs_and_carry_the_conditions(
     assert p.row(rt.get_table("000-SR"), bad).reason == "model no_such_detector not available"
 
 
+def test_suction_trainings_share_one_candidates_job():
+    """gqcnn_suction trains on the gripper-labelled candidates of the dataset (as `parceldata train`
+    labels them first): one candidates job per dataset and model config, a dependency of every seed."""
+    from parceldata.eval.report import Planner
+    from parceldata.eval.report_jobs import Context
+
+    p = Planner("smoke", 2, Context())
+    rp = p.row(rt.get_table("002-GQ"), rt.get_table("002-GQ").row("gq"))
+    trains = [src["train"] for src in rp.jobs]
+    cands = [t.deps["candidates"] for t in trains]
+    assert cands[0] is cands[1] and cands[0].kind == "candidates" and cands[0].deps["data"] is trains[0].deps["data"]
+    assert "candidates" not in p.train(rt.Train("yolov3_slim"), 0).deps
+
+
 # --------------------------------------------------------------------------- end to end ------
 
 class _Tables(html.parser.HTMLParser):
