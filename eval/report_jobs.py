@@ -561,8 +561,8 @@ def _pick(key: dict, deps: dict, out: Path, ctx: Context) -> dict[str, Any]:
 
 
 RUNNERS: dict[str, Callable[[dict, dict, Path, Context], dict[str, Any]]] = {
-    "dataset": _dataset, "candidates": _candidates, "train": _train, "prune": _prune, "eval": _eval, "latency": _latency,
-    "params": _params, "pick": _pick,
+    "dataset": _dataset, "candidates": _candidates, "train": _train, "prune": _prune, "eval": _eval,
+    "latency": _latency, "params": _params, "pick": _pick,
 }
 
 
