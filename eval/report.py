@@ -189,10 +189,15 @@ class Planner:
                "preset": p.pick_preset, "parcels": list(p.pick_parcels)}
         deps: dict[str, Job] = {}
         what = f"pick-test {pk.policy} order {pk.order or 'default'} k={pk.k}"
+        # The pick scenes are rendered like the base dataset (its image size: the model policy's
+        # networks trained on it); the pick test sets its own parcel count and turns pick labels on.
+        over = _nest(p.base_overrides)
         if pk.conditions is not None:
-            preset, over, label = CONDITIONS[pk.conditions]
-            key["overrides"] = _deep_merge(_preset(preset), _nest(over))
+            preset, cond, label = CONDITIONS[pk.conditions]
+            over = _deep_merge(_deep_merge(over, _preset(preset)), _nest(cond))
             what += f" ({label})"
+        if over:
+            key["overrides"] = over
         if pk.pipeline is not None:  # the model policy: the pipeline's runs of this seed
             det, grasp = pk.pipeline
             deps["detector"] = self.train(det, seed)

@@ -228,7 +228,9 @@ def test_pipeline_pick_rows_depend_on_their_seeds_runs_and_carry_the_conditions(
         det, grasp = pick.deps["detector"], pick.deps["grasp"]
         assert det.key["finetune"] and det.key["seed"] == seed and det.deps["pruned"].key == {"ratio": 0.4}
         assert grasp.key["model"] == "vsmt_kpnet" and grasp.key["config"] == {"structure": "e2e_multi"}
-        assert grasp.key["seed"] == seed and "overrides" not in pick.key
+        assert grasp.key["seed"] == seed
+        # rendered like the base dataset the pipeline's networks trained on
+        assert pick.key["overrides"]["image"] == {"width": 96, "height": 72}
     assert rp.jobs[0]["pick"].hash != rp.jobs[1]["pick"].hash
     # The same trainings as Table 3's 40 % row and Table 5's E2E multi-task row (one cached job each).
     t3 = p.row(rt.get_table("000-T3"), rt.get_table("000-T3").row("p40"))
@@ -237,6 +239,7 @@ def test_pipeline_pick_rows_depend_on_their_seeds_runs_and_carry_the_conditions(
     pick = rp.jobs[0]["pick"]
     assert set(pick.deps) == {"detector"} and pick.deps["detector"].key["model"] == "ssd_r50"
     assert pick.key["overrides"]["lighting"] == {"level": "dim", "lumens": [450.0, 450.0]}
+    assert pick.key["overrides"]["image"] == {"width": 96, "height": 72}
     # a pipeline of a model that is not registered is reported, like a trained row's
     row = rt.get_table("000-SR").row("system")
     bad = replace(row, pick=replace(row.pick, pipeline=(rt.Train("no_such_detector"), None)))
