@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import json
 import shutil
+import signal
 import sys
 import time
 import traceback
@@ -247,13 +248,66 @@ def _run_pool(jobs: list[Job], workers: int, cache: Path, ctx: Context, outcomes
     # since a job starts only when its dependencies are done, and no job's output depends on it.
     pending = sorted(jobs, key=lambda j: POOL_PRIORITY.get(j.kind, len(POOL_PRIORITY)))
     running: dict[cf.Future, Job] = {}
-    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mpctx)
+    # A worker exits when this process is gone (_pool_init), so even a `kill -9` of the report leaves
+    # no job writing into the cache that the next call resumes.
+    import os
+
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mpctx, initializer=_pool_init,
+                                initargs=(os.getpid(),))
+    import threading
+
+    main = threading.current_thread() is threading.main_thread()  # signal handlers live there only
+    old_term = signal.getsignal(signal.SIGTERM) if main else None
+    if main:
+        signal.signal(signal.SIGTERM, _interrupt)  # `kill`: as Ctrl-C, through the handler below
     try:
         _pool_loop(ex, pending, running, workers, cache, ctx, deps_of, blocked, finish, record)
-    except BaseException:  # Ctrl-C: stop feeding the pool; unfinished jobs resume on the next call
+    except BaseException:  # Ctrl-C, kill: stop the workers; unfinished jobs resume on the next call
+        procs = list((getattr(ex, "_processes", None) or {}).values())
         ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:  # the running jobs too (shutdown leaves them running)
+            proc.terminate()
         raise
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old_term)
     ex.shutdown(wait=True)
+
+
+def _pool_init(main_pid: int) -> None:
+    """A pool worker's initializer: exit at once when the report's process ``main_pid`` is gone. (A
+    worker's parent is the fork server, which outlives a killed report, so the parent-death signal
+    alone does not reach it; a thread checks the report's pid every second.)"""
+    import os
+    import threading
+
+    from parceldata.synth.local_pool import die_with_parent
+
+    die_with_parent()
+
+    def gone() -> bool:
+        try:
+            os.kill(main_pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        try:  # a zombie (dead, not yet reaped) still answers kill(pid, 0)
+            with open(f"/proc/{main_pid}/stat", encoding="ascii") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+        except OSError:
+            return False
+
+    def watch() -> None:
+        while not gone():
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="report-watch", daemon=True).start()
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _pool_loop(ex: Any, pending: list[Job], running: dict, workers: int, cache: Path, ctx: Context,

@@ -29,9 +29,10 @@ from parceldata.errors import ParcelDataError
 WORKER_MODULES: tuple[str, ...] = ("parceldata.synth.local_pool", "parceldata.synth.shard")
 
 
-def _die_with_parent() -> None:
-    """Ask Linux to SIGKILL this worker when its parent (the fork server) dies: a backstop for the
-    ``alive`` pipe check below, so a killed run leaves no writers behind."""
+def die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent (the fork server) dies: a backstop for the
+    ``alive`` pipe check below, so a killed run leaves no writers behind. (Also the report's pool
+    workers' initializer, ``parceldata.eval.report_jobs``.)"""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
@@ -48,7 +49,7 @@ def _local_worker(out: str, cfg_blob: bytes, tasks: Sequence[SceneTask], scene_f
     end-of-file the moment the main process dies (``kill -9`` included, zombie or not), and the worker
     checks it before each write, so it never writes into a folder that a restarted run may be cleaning.
     """
-    _die_with_parent()
+    die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
 
     def guard() -> None:

@@ -410,3 +410,56 @@ def test_claims_from_constructed_runs_follow_the_rules_and_the_floors():
     res = Collector(smoke, _fake_outcomes(smoke, {"imp_yolov3": imp, "yolov3_slim+plain": low})).table(spec, plans,
                                                                                                      "f")
     assert {c.label for c in res.claims} == {vd.NOT_MEANINGFUL}  # smoke: no floor, no verdict
+
+
+def _children() -> dict[int, list[int]]:
+    out: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            out.setdefault(ppid, []).append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+def test_a_killed_report_leaves_no_worker_running(tmp_path, how):
+    """`kill` or `kill -9` of a report with --workers 2 stops its pool workers too: none goes on writing
+    into the cache that the next call resumes (each worker watches the report's process). The idle fork
+    server and resource tracker (the report's children) are not workers; the workers are their children."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "rep"
+    proc = subprocess.Popen([sys.executable, "-m", "parceldata", "report", "--profile", "smoke", "--out", str(out),
+                             "--tables", "000-T5", "--seeds", "2", "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while not list((out / "cache").glob("train/*/log.txt")) and time.time() < deadline:
+            time.sleep(0.2)  # a training job has started in a worker
+        assert proc.poll() is None, "the report finished before it could be killed"
+        tree = _children()
+        workers = [w for c in tree.get(proc.pid, []) for w in tree.get(c, [])]
+        assert len(workers) >= 2
+        proc.send_signal(getattr(signal, how))
+        proc.wait(timeout=60)
+        deadline = time.time() + 20
+        while any(_alive(w) for w in workers) and time.time() < deadline:
+            time.sleep(0.2)
+        assert not [w for w in workers if _alive(w)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
