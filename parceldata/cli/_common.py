@@ -62,3 +62,23 @@ def write_run_record(target: Path, args: argparse.Namespace, extra: dict | None 
         record.update(extra)
     io.atomic_write_bytes(path, yaml.safe_dump(record, sort_keys=False, allow_unicode=False).encode())
     return path
+
+
+def parse_overrides(items: list[str], *, form: str = "KEY=VALUE", example: str = "KEY=VALUE") -> dict:
+    """``--set`` items, ``["a.b=1", "c=[1, 2]"]`` -> ``{"a.b": 1, "c": [1, 2]}``; values are YAML scalars
+    or lists (``generate``'s generator keys, ``train``'s model config fields)."""
+    import yaml
+
+    from parceldata.errors import ConfigError
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"--set expects {form}, got {item!r}", field="--set", hint=f"for example --set {example}")
+        try:
+            out[key] = yaml.safe_load(value)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--set {key}: the value {value!r} is not valid YAML ({e})", field=key) from None
+    return out

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from parceldata.cli._common import add_command
-from parceldata.errors import ConfigError, ParcelDataError
+from parceldata.cli._common import add_command, parse_overrides
+from parceldata.errors import ParcelDataError
 
 EXAMPLE = """\
 parceldata generate --out data/tiny --scenes 8 --seed 0 --preset tiny
@@ -51,24 +51,6 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
-def parse_overrides(items: list[str]) -> dict:
-    """``["a.b=1", "c=[1, 2]"]`` -> ``{"a.b": 1, "c": [1, 2]}``; values are YAML scalars or lists."""
-    import yaml
-
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}", field="--set",
-                              hint="for example --set image.width=320")
-        try:
-            out[key] = yaml.safe_load(value)
-        except yaml.YAMLError as e:
-            raise ConfigError(f"--set {key}: the value {value!r} is not valid YAML ({e})", field=key) from None
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
     from parceldata.synth.config import config_to_dict, load_config
     from parceldata.synth.runner import DEFAULT_SCENE_FN, RunSpec, generate_dataset
@@ -79,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         raise ParcelDataError(f"--seed must be >= 0, got {args.seed}", field="--seed")
     if args.shard_size is not None and args.shard_size < 1:
         raise ParcelDataError(f"--shard-size must be >= 1, got {args.shard_size}", field="--shard-size")
-    overrides = parse_overrides(args.overrides)
+    overrides = parse_overrides(args.overrides, example="image.width=320")
     if args.no_pick_labels:
         overrides["pick.enabled"] = False
     cfg = load_config(preset=args.preset, file=args.config, overrides=overrides or None)

@@ -58,8 +58,7 @@ def apply_overrides(cfg, overrides: list[str]):
     """The model config with ``FIELD=VALUE`` overrides (values parsed as YAML, coerced to the field's type)."""
     import dataclasses
 
-    import yaml
-
+    from parceldata.cli._common import parse_overrides
     from parceldata.errors import ParcelDataError
     from parceldata.models.registry import config_from_dict, config_to_dict
 
@@ -67,19 +66,11 @@ def apply_overrides(cfg, overrides: list[str]):
         return cfg
     data = config_to_dict(cfg)
     names = [f.name for f in dataclasses.fields(cfg)]
-    for item in overrides:
-        key, sep, raw = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ParcelDataError(f"--set {item!r} is not FIELD=VALUE", field="--set",
-                                  hint="e.g. --set structure=cascaded_multi")
+    for key, value in parse_overrides(overrides, form="FIELD=VALUE", example="structure=cascaded_multi").items():
         if key not in names:
             raise ParcelDataError(f"--set {key}: {type(cfg).__name__} has no field {key!r}", field="--set",
                                   hint=f"its fields: {', '.join(names)}")
-        try:
-            data[key] = yaml.safe_load(raw)
-        except yaml.YAMLError as e:
-            raise ParcelDataError(f"--set {key}: cannot parse {raw!r} ({e})", field="--set") from e
+        data[key] = value
     try:
         new = config_from_dict(type(cfg), data, where="--set")
         validate = getattr(new, "validate", None)
