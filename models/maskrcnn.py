@@ -39,6 +39,10 @@ class MaskRCNNConfig:
     representation_size: int = 1024
     score_threshold: float = 0.05
     max_detections: int = 100
+    # torchvision's RoI sampling (its defaults; the quick profile samples fewer, see _QUICK)
+    rpn_pre_nms_top_n_train: int = 2000
+    rpn_post_nms_top_n_train: int = 2000
+    box_batch_size_per_image: int = 512
 
 
 def _cbr(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
@@ -98,6 +102,9 @@ class MaskRCNNRGBD(MaskRCNN):
         super().__init__(backbone, num_classes=None, min_size=cfg.min_size,
                          max_size=cfg.max_size, image_mean=list(cfg.image_mean), image_std=list(cfg.image_std),
                          rpn_anchor_generator=anchors, box_score_thresh=cfg.score_threshold,
+                         rpn_pre_nms_top_n_train=cfg.rpn_pre_nms_top_n_train,
+                         rpn_post_nms_top_n_train=cfg.rpn_post_nms_top_n_train,
+                         box_batch_size_per_image=cfg.box_batch_size_per_image,
                          box_detections_per_img=cfg.max_detections, box_head=box_head,
                          box_predictor=FastRCNNPredictor(cfg.representation_size, cfg.num_classes + 1),
                          mask_head=MaskRCNNHeads(cfg.fpn_channels, (cfg.fpn_channels,) * 4, 1),
@@ -124,17 +131,22 @@ class _Features(nn.Module):
 
 _SMOKE = MaskRCNNConfig(block="basic", layers=(1, 1, 1, 1), fpn_channels=32, depth_channels=8, min_size=96,
                         max_size=128, anchor_sizes=(8, 16, 32, 64, 128), representation_size=128)
-_QUICK = MaskRCNNConfig(block="basic", layers=(2, 2, 2, 2), fpn_channels=64, depth_channels=16, min_size=240,
-                        max_size=320, anchor_sizes=(16, 32, 64, 128, 256), representation_size=256)
+# Quick: ResNet-18 layout, FPN 64, the generated images at their own size (256x192), and fewer RoIs
+# sampled in training than torchvision's defaults (the tiny preset has ~4 parcels a scene): 1.0 -> 1.46
+# img/s on one thread, roi_align's backward was 19 % of a step.
+_QUICK = MaskRCNNConfig(block="basic", layers=(2, 2, 2, 2), fpn_channels=64, depth_channels=16, min_size=192,
+                        max_size=256, anchor_sizes=(16, 32, 64, 128, 256), representation_size=256,
+                        rpn_pre_nms_top_n_train=600, rpn_post_nms_top_n_train=300, box_batch_size_per_image=128)
 
 
 @register_model("maskrcnn_rgbd", config=MaskRCNNConfig, modality="rgbd",
                 description="Mask R-CNN (ResNet-FPN) + depth encoder-decoder fused by 1x1 conv (seed 002 §3.2)",
                 profiles={"smoke": Profile(_SMOKE, TrainConfig(epochs=2, batch_size=2, optimizer="adamw", lr=1e-3,
                                                                weight_decay=0.0)),
-                          "quick": Profile(_QUICK, TrainConfig(epochs=30, batch_size=4, optimizer="adamw", lr=5e-4,
-                                                               weight_decay=1e-4, milestones=(0.7, 0.9),
-                                                               warmup_iters=50, patience=8)),
+                          "quick": Profile(_QUICK, TrainConfig(epochs=8, batch_size=4, optimizer="adamw", lr=5e-4,
+                                                               weight_decay=1e-4, schedule="cosine",
+                                                               warmup_iters=100, brightness_contrast=0.3,
+                                                               patience=8)),
                           "paper": Profile(MaskRCNNConfig(), TrainConfig(epochs=26, batch_size=4, optimizer="sgd",
                                                                          lr=0.02, momentum=0.9, weight_decay=1e-4,
                                                                          milestones=(16 / 26, 22 / 26),

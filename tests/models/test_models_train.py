@@ -226,3 +226,26 @@ def test_set_overrides_a_model_config_field_and_bad_ones_are_named(toy_dataset, 
                  "--profile", "smoke", "--set", "structure"]) == 1
     assert "FIELD=VALUE" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad2").exists()
+
+
+def test_maskrcnn_roi_sampling_reaches_torchvision_and_defaults_to_its_own():
+    """The config's RoI-sampling fields are torchvision MaskRCNN's keyword arguments: the defaults are
+    torchvision's, and the quick profile's smaller values reach the RPN and the box sampler."""
+    import inspect
+
+    from parceldata.models.maskrcnn import MaskRCNNConfig
+    from parceldata.models.registry import get_model
+    from torchvision.models.detection.mask_rcnn import MaskRCNN
+
+    tv = inspect.signature(MaskRCNN.__init__).parameters
+    default = MaskRCNNConfig()
+    for f in ("rpn_pre_nms_top_n_train", "rpn_post_nms_top_n_train", "box_batch_size_per_image"):
+        assert getattr(default, f) == tv[f].default, f
+    entry = get_model("maskrcnn_rgbd")
+    cfg = entry.profiles["quick"].model
+    m = entry.builder(cfg)
+    assert m.rpn._pre_nms_top_n["training"] == cfg.rpn_pre_nms_top_n_train == 600
+    assert m.rpn._post_nms_top_n["training"] == cfg.rpn_post_nms_top_n_train == 300
+    assert m.roi_heads.fg_bg_sampler.batch_size_per_image == cfg.box_batch_size_per_image == 128
+    # Testing keeps torchvision's proposal counts.
+    assert m.rpn._post_nms_top_n["testing"] == tv["rpn_post_nms_top_n_test"].default
