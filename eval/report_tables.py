@@ -201,7 +201,7 @@ PLANS: dict[str, Plan] = {
         scenes=1000, condition_scenes=100, data_seed=12,
         # Epochs sized to the 2-hour budget from the training rates measured on this data (docs/report.md,
         # "Profiles"): yolov3_slim's lambda_d runs as measured (12 epochs, AP50 0.35); the other detectors
-        # far shorter than their floors need (SSD-R50 trains at ~1.7 images/s on one core); the crop and
+        # far shorter than their floors need (SSD-R50: 2.4-2.8 images/s on one core, 67 min for 12 epochs); the crop and
         # region models see 800 training scenes, 4-5x the sets their quick profiles were measured on.
         epochs={"yolov3_slim": 12, "yolov3_slim (sparsity=none, fusion=False)": 5, "imp_yolov3": 5, "odmf": 3,
                 "ssd_r50": 2, "maskrcnn_rgbd": 8, "vsmt_kpnet": 3, "msst": 1, "parcelnet": 1, "gqcnn_suction": 1},
