@@ -132,8 +132,9 @@ class _Features(nn.Module):
 _SMOKE = MaskRCNNConfig(block="basic", layers=(1, 1, 1, 1), fpn_channels=32, depth_channels=8, min_size=96,
                         max_size=128, anchor_sizes=(8, 16, 32, 64, 128), representation_size=128)
 # Quick: ResNet-18 layout, FPN 64, the generated images at their own size (256x192), and fewer RoIs
-# sampled in training than torchvision's defaults (the tiny preset has ~4 parcels a scene): 1.0 -> 1.46
-# img/s on one thread, roi_align's backward was 19 % of a step.
+# sampled in training than torchvision's defaults (the tiny preset has ~4 parcels a scene). Measured on one
+# thread: 0.72 img/s at 240 px with torchvision's sampling (roi_align's backward 19 % of a step), 1.0 at
+# 192 px, 1.46 with this sampling too.
 _QUICK = MaskRCNNConfig(block="basic", layers=(2, 2, 2, 2), fpn_channels=64, depth_channels=16, min_size=192,
                         max_size=256, anchor_sizes=(16, 32, 64, 128, 256), representation_size=256,
                         rpn_pre_nms_top_n_train=600, rpn_post_nms_top_n_train=300, box_batch_size_per_image=128)
