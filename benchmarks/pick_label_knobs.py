@@ -13,8 +13,8 @@ prints, side by side:
 - for settings that change the scene itself (physics of the drop and settle): attempts, settle
   steps, the share of safe parcels and the order length per scene.
 
-A variant named like the preset (``again``, with no overrides, e.g. ``again:pick.enabled=true``)
-measures the noise of the CPU figure: the same work timed twice.
+A variant whose override restates the preset (e.g. ``again:pick.enabled=true``) measures the noise
+of the CPU figure: the same work timed twice.
 
 Usage::
 
