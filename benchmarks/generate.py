@@ -9,6 +9,9 @@ Prints, side by side in one run (issue 3, part 10):
 - their ratio (target: full generation at >= 40 % of the ceiling, i.e. at most 2.5x the render cost), in wall
   clock and in this process's CPU time (``time.process_time``; it leaves out the time the process waits for a
   core while other processes run, so it varies less on a shared machine);
+- where the CPU time of full generation goes, phase by phase (drop and settle with the rejected
+  attempts, render, labels, pick labels, sensor models, writing), beside the ceiling's, and what the
+  target leaves for the pick labels once the other phases are paid for;
 - the speed-up of the runner (``parceldata.synth.runner.generate_dataset``) from 1 to 2 workers (target >= 1.8),
   and whether both runs wrote byte-identical files.
 
@@ -16,6 +19,7 @@ Usage::
 
     .venv/bin/python benchmarks/generate.py                 # ~2 minutes on 2 cores
     .venv/bin/python benchmarks/generate.py --scenes 4 --speedup-scenes 4 --json bench.json
+    .venv/bin/python benchmarks/generate.py --speedup-scenes 0   # single-process figures only
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog="example:\n  python benchmarks/generate.py --scenes 6 --speedup-scenes 12")
     p.add_argument("--scenes", type=int, default=6, help="scenes per single-process measurement (default 6)")
     p.add_argument("--speedup-scenes", type=int, default=12,
-                   help="scenes per run of the 1- vs 2-worker comparison (default 12)")
+                   help="scenes per run of the 1- vs 2-worker comparison (default 12; 0 skips it)")
     p.add_argument("--preset", default="default")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
@@ -66,6 +70,54 @@ def _time_full(cfg, seeds: list[int], out: Path, first: int = 0) -> list[tuple[f
         io.write_scene(out, g.scene, g.arrays)
         times.append((time.perf_counter() - t0, time.process_time() - c0))
     return times
+
+
+PHASES = (  # (name, module, attribute): the functions generate_scene and write_scene spend their time in
+    ("drop + settle (all attempts)", "parceldata.synth.scene", "settled_spec"),
+    ("render (textures included)", "parceldata.synth.sim", "Simulator.render"),
+    ("labels", "parceldata.synth.scene", "label_parcels"),
+    ("pick labels", "parceldata.synth.pick", "pick_labels"),
+    ("pick labels", "parceldata.synth.pick", "label_grasps"),
+    ("sensor models", "parceldata.synth.scene", "sensor_images"),
+    ("write scene", "parceldata.io", "write_scene"),
+)
+
+
+class PhaseTimer:
+    """CPU seconds spent in each of :data:`PHASES` while active (wraps the functions; the calls and their
+    results are unchanged). Phases do not nest in generate_scene, so their sum is at most the total."""
+
+    def __init__(self) -> None:
+        self.cpu: dict[str, float] = {name: 0.0 for name, _, _ in PHASES}
+        self._saved: list[tuple[object, str, object]] = []
+
+    def __enter__(self) -> PhaseTimer:
+        import functools
+        import importlib
+
+        for name, module, attr in PHASES:
+            owner = importlib.import_module(module)
+            *path, leaf = attr.split(".")
+            for part in path:
+                owner = getattr(owner, part)
+            fn = getattr(owner, leaf)
+
+            @functools.wraps(fn)
+            def timed(*a, _fn=fn, _name=name, **kw):
+                c0 = time.process_time()
+                try:
+                    return _fn(*a, **kw)
+                finally:
+                    self.cpu[_name] += time.process_time() - c0
+
+            self._saved.append((owner, leaf, fn))
+            setattr(owner, leaf, timed)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for owner, leaf, fn in reversed(self._saved):
+            setattr(owner, leaf, fn)
+        self._saved.clear()
 
 
 def _time_ceiling(cfg, seeds: list[int]) -> list[tuple[float, float]]:
@@ -101,10 +153,13 @@ def main(args: argparse.Namespace) -> dict:
         # Interleaved scene by scene (ceiling, off, on), so that load from other processes on a shared
         # machine, which drifts over seconds, weighs on all three alike.
         ceiling, off, on = [], [], []
+        phases_off, phases_on = PhaseTimer(), PhaseTimer()
         for i, seed in enumerate(seeds):
             ceiling += _time_ceiling(cfg_off, [seed])
-            off += _time_full(cfg_off, [seed], tmp / "off", first=i)
-            on += _time_full(cfg_on, [seed], tmp / "on", first=i)
+            with phases_off:
+                off += _time_full(cfg_off, [seed], tmp / "off", first=i)
+            with phases_on:
+                on += _time_full(cfg_on, [seed], tmp / "on", first=i)
         rows = [("ceiling: build + render once", ceiling), ("full generation, pick labels off", off),
                 ("full generation, pick labels on", on)]
         wall = {name: [w for w, _ in t] for name, t in rows}
@@ -130,6 +185,30 @@ def main(args: argparse.Namespace) -> dict:
               f"measured {res['ratio_off']:.2f} (pick labels off), {res['ratio_on']:.2f} (on); "
               f"in CPU time {res['cpu_ratio_off']:.2f} and {res['cpu_ratio_on']:.2f}", flush=True)
 
+        n = len(seeds)
+        print(f"\nwhere the CPU time goes (s/scene; the ceiling's: {c_cpu / n:.3f} s, all of it build and render):")
+        print(f"  {'phase':30s} {'pick labels off':>16s} {'pick labels on':>15s} {'on, x ceiling':>14s}")
+        rows_p = []
+        for name in dict.fromkeys(nm for nm, _, _ in PHASES):
+            rows_p.append((name, phases_off.cpu[name] / n, phases_on.cpu[name] / n))
+        total_off, total_on = sum(cpu[rows[1][0]]) / n, sum(cpu[rows[2][0]]) / n
+        rows_p.append(("other", total_off - sum(r[1] for r in rows_p), total_on - sum(r[2] for r in rows_p)))
+        rows_p.append(("total", total_off, total_on))
+        for name, a, b in rows_p:
+            print(f"  {name:30s} {a:16.3f} {b:15.3f} {b / (c_cpu / n):14.2f}")
+        pick = phases_on.cpu["pick labels"] / n
+        rest = total_on - pick
+        budget = 2.5 * c_cpu / n - rest
+        print(f"  without its pick labels, generation with them on would run at {c_cpu / n / rest:.2f} of the "
+              f"ceiling; the target (2.5x the ceiling, {2.5 * c_cpu / n:.3f} s) leaves {budget:.3f} s for the "
+              f"pick labels, which take {pick:.3f} s" + (" (nothing is left for them)" if budget <= 0 else ""))
+        res.update(phases_off_cpu_s={k: v / n for k, v in phases_off.cpu.items()},
+                   phases_on_cpu_s={k: v / n for k, v in phases_on.cpu.items()}, pick_label_budget_cpu_s=budget)
+
+        if args.speedup_scenes <= 0:  # the worker comparison is skipped
+            if args.json:
+                args.json.write_text(json.dumps(res, indent=1) + "\n")
+            return res
         spec = RunSpec(cfg=cfg_off, config=config_to_dict(cfg_off), base_seed=args.seed,
                        split_fractions=dict(cfg_off.splits), name="bench")
         # Start the runner's fork server (it imports the generator once) before timing either run.
