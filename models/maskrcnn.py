@@ -144,10 +144,12 @@ _QUICK = MaskRCNNConfig(block="basic", layers=(2, 2, 2, 2), fpn_channels=64, dep
                 description="Mask R-CNN (ResNet-FPN) + depth encoder-decoder fused by 1x1 conv (seed 002 §3.2)",
                 profiles={"smoke": Profile(_SMOKE, TrainConfig(epochs=2, batch_size=2, optimizer="adamw", lr=1e-3,
                                                                weight_decay=0.0)),
-                          "quick": Profile(_QUICK, TrainConfig(epochs=8, batch_size=4, optimizer="adamw", lr=5e-4,
+                          # 4 epochs, cosine: test AP50 0.426 (masks 0.397) in 70 min on one core; 8 epochs
+                          # gave 0.618 (0.568) in 116 min (docs/models.md).
+                          "quick": Profile(_QUICK, TrainConfig(epochs=4, batch_size=4, optimizer="adamw", lr=5e-4,
                                                                weight_decay=1e-4, schedule="cosine",
                                                                warmup_iters=100, brightness_contrast=0.3,
-                                                               patience=8)),
+                                                               patience=4)),
                           "paper": Profile(MaskRCNNConfig(), TrainConfig(epochs=26, batch_size=4, optimizer="sgd",
                                                                          lr=0.02, momentum=0.9, weight_decay=1e-4,
                                                                          milestones=(16 / 26, 22 / 26),

@@ -153,8 +153,9 @@ _QUICK = SSDConfig(input_size=192, layers=(1, 2, 2), width_per_group=32, extras=
                 description="SSD on ResNet-50 features + extra layers, focal loss (seed 003 §3.4)",
                 profiles={"smoke": Profile(_SMOKE, TrainConfig(epochs=2, batch_size=2, optimizer="adamw", lr=1e-3,
                                                                weight_decay=0.0)),
-                          # The detection recipe measured above the floor (docs/models.md): cosine, 12 epochs.
-                          "quick": Profile(_QUICK, TrainConfig(epochs=12, batch_size=8, optimizer="adamw", lr=1e-3,
+                          # The detection recipe measured above the floor (docs/models.md): cosine, 6 epochs
+                          # (test AP50 0.349, 48 min on one core; 12 epochs gave 0.440 in 67 min).
+                          "quick": Profile(_QUICK, TrainConfig(epochs=6, batch_size=8, optimizer="adamw", lr=1e-3,
                                                                weight_decay=5e-4, schedule="cosine",
                                                                warmup_iters=100, brightness_contrast=0.3,
                                                                patience=10)),
